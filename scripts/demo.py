@@ -58,7 +58,7 @@ def main(argv=None):
     os.environ['PYTHONUNBUFFERED'] = '1'
 
     import rclpy
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
     from fivebar_kinematics.rig import HOME_ANGLES
     from fivebar_msgs.msg import ControllerState
     from fivebar_msgs.srv import ForwardKinematics, InverseKinematics

@@ -11,6 +11,7 @@
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
+  <exec_depend>fivebar_analysis</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_daq</exec_depend>
   <exec_depend>fivebar_controller</exec_depend>
@@ -25,6 +26,7 @@
   <test_depend>python3-yaml</test_depend>
   <test_depend>rcl_interfaces</test_depend>
   <test_depend>ament_index_python</test_depend>
+  <test_depend>fivebar_testing</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

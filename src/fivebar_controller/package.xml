@@ -9,6 +9,8 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
+  <exec_depend>fivebar_parameters</exec_depend>
+  <exec_depend>fivebar_dynamics</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_daq</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
@@ -16,10 +18,10 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-hypothesis</test_depend>
 
+  <test_depend>fivebar_testing</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

@@ -35,7 +35,6 @@ setup(
         'console_scripts': [
             'pid_controller_node = fivebar_controller.pid_controller_node:main',
             'force_controller_node = fivebar_controller.force_controller_node:main',
-            'gain_study = fivebar_controller.gain_study:main',
             'haptic_loop_node = fivebar_controller.haptic_loop_node:main',
         ],
     },

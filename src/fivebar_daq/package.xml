@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
+  <exec_depend>fivebar_parameters</exec_depend>
+  <exec_depend>fivebar_dynamics</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -20,6 +22,7 @@
 
   <test_depend>python3-hypothesis</test_depend>
 
+  <test_depend>fivebar_testing</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

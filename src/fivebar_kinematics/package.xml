@@ -3,12 +3,13 @@
 <package format="3">
   <name>fivebar_kinematics</name>
   <version>0.1.0</version>
-  <description>Geometry (single source of truth), rig constants, kinematics library (numpy, no rclpy) and the kinematics service node of the five-bar haptic device; also the test harness fivebar_kinematics.testing.</description>
+  <description>Geometry (single source of truth), rig constants, kinematics library (numpy, no rclpy) and the kinematics service node of the five-bar haptic device.</description>
   <maintainer email="fivebar@example.com">fivebar developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
+  <exec_depend>fivebar_parameters</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
@@ -18,6 +19,7 @@
 
   <test_depend>python3-hypothesis</test_depend>
 
+  <test_depend>fivebar_testing</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

@@ -8,6 +8,7 @@ find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControllerState.msg"
+  "msg/RigParameters.msg"
   "srv/ForwardKinematics.srv"
   "srv/InverseKinematics.srv"
   DEPENDENCIES std_msgs geometry_msgs

@@ -122,7 +122,7 @@ def main(argv=None):
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     args = parser.parse_args(argv)
 
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
     testing.setup_test_domain()
     import rclpy
     from fivebar_bringup import bagio

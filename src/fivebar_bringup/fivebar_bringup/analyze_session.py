@@ -10,7 +10,7 @@ Reads a rosbag2 bag (MCAP or sqlite3) holding ``/joint_states`` and
 recorded), splits it into steps at each change of the controller's Cartesian target
 (``controller_state.target``; the ``/fivebar/target`` messages when the controller published
 no target; the desired motor angles when neither exists), and for each step prints and writes
-the metrics of :func:`fivebar_controller.metrics.step_response_summary`: rise time, 2 %
+the metrics of :func:`fivebar_analysis.metrics.step_response_summary`: rise time, 2 %
 settling time, overshoot, steady-state error (mm and degrees), peak motor velocity, peak
 voltage, time in saturation, achieved loop rate and late/dropped samples, plus the joint states
 the controller did not answer. Outputs in ``DIR`` (default ``<bag>_analysis``): ``metrics.csv``,
@@ -35,7 +35,7 @@ import numpy as np
 
 from fivebar_bringup import bagio
 from fivebar_bringup.bagio import SessionError
-from fivebar_controller import metrics
+from fivebar_analysis import metrics
 from fivebar_kinematics import rig
 from fivebar_kinematics.kinematics import FiveBarKinematics
 

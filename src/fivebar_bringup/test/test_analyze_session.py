@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from fivebar_controller import metrics
+from fivebar_analysis import metrics
 from fivebar_kinematics import rig
 from fivebar_kinematics.kinematics import FiveBarKinematics
 import numpy as np

@@ -16,7 +16,7 @@ import sys
 import types
 
 from ament_index_python.packages import get_package_share_directory
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 import pytest
 from rcl_interfaces.srv import GetParameters, ListParameters
 import rclpy

@@ -1,6 +1,6 @@
 """A namespace isolates a whole session: every node's topics and services follow it."""
 
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_msgs.msg import ControllerState
 from geometry_msgs.msg import PointStamped
 import pytest

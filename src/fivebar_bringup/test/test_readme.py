@@ -18,7 +18,7 @@ import shlex
 
 from ament_index_python.packages import get_package_share_directory
 from fivebar_bringup import bagio
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_msgs.msg import ControllerState
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue

@@ -6,7 +6,7 @@ import signal
 import time
 
 from ament_index_python.packages import get_package_share_directory
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 import numpy as np
 import pytest
 from rosbags.interfaces import QosDurability, QosReliability

@@ -10,7 +10,7 @@ Benchmark of the controller core and of the offline gain study (prints figures, 
    (derivative on measurement, conditional anti-windup); position mode with the minimum-jerk
    approach (IK per sample); force mode with a commanded force, a spring and a wall.
 2. Offline gain-study speed: ``--runs`` simulated 20 s thesis steps
-   (:func:`fivebar_controller.offline.simulate_step`), reported as runs per second and
+   (:func:`fivebar_analysis.offline.simulate_step`), reported as runs per second and
    simulated seconds per wall second, with the share of the wall time spent in the simulated
    rig (``SimulatedHardware`` replaying the run's torques, no controller, no DAQ cycle).
 
@@ -34,7 +34,7 @@ except ImportError:  # run from a source checkout without the workspace sourced
     from fivebar_controller.controller import FiveBarController
 
 from fivebar_controller.haptics import SpringDamper, VirtualWall  # noqa: I100
-from fivebar_controller.offline import simulate_step
+from fivebar_analysis.offline import simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_daq.sim_hardware import SimulatedHardware
 from fivebar_kinematics import rig

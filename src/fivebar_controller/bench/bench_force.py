@@ -9,7 +9,7 @@ Benchmark of the force rendering core and the offline wall-stability study (prin
    and p99 in µs over ``--cycles`` cycles at random configurations (``perf_counter_ns``
    around each part; includes ~0.1 µs of timer overhead per part).
 2. The largest stable virtual-wall stiffness at 200 Hz and 1 kHz
-   (``find_max_stable_stiffness`` on ``fivebar_daq.plant.FiveBarPlant`` with default
+   (``find_max_stable_stiffness`` on ``fivebar_dynamics.plant.FiveBarPlant`` with default
    parameters) for two sensing models — Colgate's (backward-difference velocity, no delay)
    and the ROS graph on fake_hardware_node (20 Hz filtered velocity, one period of delay) —
    and several virtual dampings; next to it the passivity bound K_max for the same model
@@ -41,7 +41,7 @@ from fivebar_controller.haptics import (HapticScene, SpringDamper,  # noqa: I100
 from fivebar_controller.stability import (find_max_stable_stiffness, max_passive_stiffness,
                                           velocity_filter_alpha, wall_device_damping,
                                           WallExperiment)
-from fivebar_daq.plant import FiveBarPlant
+from fivebar_dynamics.plant import FiveBarPlant
 from fivebar_kinematics.kinematics import FiveBarKinematics
 
 

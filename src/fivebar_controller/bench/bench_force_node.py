@@ -7,7 +7,7 @@ Benchmark of the force controller: cycle time, stable stiffness, graph latency (
    workspace boundary and viscous field all enabled, friction feed-forward on, set through
    ``HapticSetup`` as the node does) at random configurations: mean, p50 and p99 in µs.
 2. The largest stable virtual-wall stiffness at 200 Hz and 1 kHz for the node's default wall
-   (normal (0, 1), surface y = 0.17 m) and damping, measured on ``fivebar_daq.plant`` with
+   (normal (0, 1), surface y = 0.17 m) and damping, measured on ``fivebar_dynamics.plant`` with
    ``stability.find_max_stable_stiffness`` and the ROS-graph model
    (``WallExperiment.node``: 20 Hz filtered velocity, one period of delay), next to the bound
    the node enforces (passivity with the same delay and filter, b over the wall and its 30 mm
@@ -21,7 +21,7 @@ Benchmark of the force controller: cycle time, stable stiffness, graph latency (
    from /diagnostics: /joint_states is recorded only with ``--joint-states``, because a second
    1 kHz subscriber in this process competes for the two cores). The processes run with
    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS domain of their own
-   (``fivebar_kinematics.testing``).
+   (``fivebar_testing.harness``).
 
 Usage: ``python3 bench/bench_force_node.py [--cycles N] [--quick] [--skip stability graph]``
 (the graph part needs the workspace built and sourced).
@@ -46,7 +46,7 @@ except ImportError:  # run from a source checkout without the workspace sourced
 
 from fivebar_controller import stability  # noqa: I100
 from fivebar_controller.controller import HAPTIC_PARAMETERS, HapticSetup
-from fivebar_daq.plant import FiveBarPlant
+from fivebar_dynamics.plant import FiveBarPlant
 from fivebar_kinematics.kinematics import FiveBarKinematics
 
 #: The node's default wall, and a push of the simulated hand into it.
@@ -219,7 +219,7 @@ def _latency(rows):
 def bench_graph(rate_hz, duration, warmup, joint_states=False):
     """Run fake hardware + force controller at ``rate_hz``; return the latency figures."""
     import rclpy
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
     domain = testing.setup_test_domain()
     env = testing.ros_env(domain)
     params = {'control_rate_hz': float(rate_hz), 'wall.enabled': True,

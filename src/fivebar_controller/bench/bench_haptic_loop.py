@@ -29,7 +29,7 @@ import argparse
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES
 from fivebar_msgs.msg import ControllerState

@@ -5,7 +5,7 @@ Benchmark: joint-state → effort-command latency on the full simulated graph (p
 For each loop rate (``--rates``, default 200 Hz and 1 kHz) the bench starts
 fake_hardware_node (``rate_hz``), kinematics_node and pid_controller_node as processes (the
 installed executables, a ROS domain of their own, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
-via ``fivebar_kinematics.testing``), publishes the thesis step target and, in this separate
+via ``fivebar_testing.harness``), publishes the thesis step target and, in this separate
 process, subscribes to ``/joint_states`` and ``/fivebar/effort_command``. The effort command
 is stamped with the stamp of the joint state it answers (the ROS time the DAQ took right
 before its encoder read), so
@@ -31,7 +31,7 @@ import os
 import platform
 import time
 
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics import rig
 import numpy as np
 
@@ -145,7 +145,7 @@ def bench_rate(rate_hz, duration, warmup, domain):
     ef = rec.data['effort_command']
     stamps = np.array([r[0] for r in js], dtype=np.int64)
     answered = len({r[0] for r in ef} & set(stamps.tolist()))
-    from fivebar_controller.metrics import loop_timing
+    from fivebar_analysis.metrics import loop_timing
     timing = loop_timing(stamps / 1e9, rate_hz) if stamps.size > 1 else None
     js_received = {r[0]: r[1] for r in js if r[1] > 0}
     turnaround = np.array([(r[1] - js_received[r[0]]) / 1e6 for r in ef

@@ -52,7 +52,7 @@ import math
 
 import numpy as np
 
-from fivebar_daq.plant import FiveBarPlant, PlantParams
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.rig import TORQUE_LIMIT, torque_to_volts, VOLTAGE_LIMIT, VOLTS_PER_NM
 
 from . import stability
@@ -413,7 +413,7 @@ class PlantCompensation:
     """
     Gravity and friction torques of the plant model, the force mode's feed-forward sources.
 
-    ``gravity_torque(q)`` is ``fivebar_daq.plant.FiveBarPlant.gravity_torque`` (zero when the
+    ``gravity_torque(q)`` is ``fivebar_dynamics.plant.FiveBarPlant.gravity_torque`` (zero when the
     parameters have no gravity direction, the flat rig); ``friction_torque(qd)`` is a
     :class:`~fivebar_controller.force.FrictionModel` of the plant's viscous and Coulomb
     friction. ``ForceController.feedforward`` weighs them with the gains.
@@ -442,7 +442,7 @@ class HapticSetup:
     The haptic scene, feed-forward and passivity rule of the force mode as flat settings.
 
     ``kinematics``: the controller's ``FiveBarKinematics``; ``plant_params``:
-    ``fivebar_daq.plant.PlantParams`` of the device (default: the plant defaults, i.e. the
+    ``fivebar_dynamics.plant.PlantParams`` of the device (default: the plant defaults, i.e. the
     simulated rig). ``values`` holds the current settings (names of
     :data:`HAPTIC_PARAMETERS`). :meth:`check` validates a change against the current settings
     without applying it; :meth:`apply` validates and applies it to a

@@ -191,7 +191,7 @@ class FrictionModel:
         """
         Build from any object with ``viscous_friction`` and ``coulomb_friction`` (a plant's).
 
-        E.g. ``fivebar_daq.plant.PlantParams``; a missing attribute counts as zero.
+        E.g. ``fivebar_dynamics.plant.PlantParams``; a missing attribute counts as zero.
         """
         return cls(getattr(params, 'viscous_friction', 0.0),
                    getattr(params, 'coulomb_friction', 0.0), smoothing_velocity)

@@ -51,8 +51,8 @@ import time
 
 from fivebar_kinematics.geometry import GeometryError
 from fivebar_kinematics.kinematics import FiveBarKinematics
-from fivebar_kinematics.kinematics_node import (GEOMETRY_PARAMETERS, geometry_from_values,
-                                                parse_joint_state)
+from fivebar_kinematics.joint_state import parse_joint_state
+from fivebar_kinematics.kinematics_node import GEOMETRY_PARAMETERS, geometry_from_values
 from fivebar_kinematics.rig import JOINT_NAMES, TORQUE_LIMIT
 from fivebar_msgs.msg import ControllerState
 from fivebar_msgs.srv import InverseKinematics
@@ -67,7 +67,7 @@ from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
-from fivebar_daq.plant import PlantParams
+from fivebar_dynamics.plant import PlantParams
 
 from .controller import APPROACHES, FiveBarController, HAPTIC_PARAMETERS, HapticSetup, MODES
 from .pid import ANTI_WINDUP_MODES, DERIVATIVE_MODES, PidConfig

@@ -504,7 +504,7 @@ def run_wall_contact(plant, rate_hz, stiffness, damping, experiment=None, contro
     """
     Simulate one wall contact on ``plant`` and judge its stability (:class:`ContactResult`).
 
-    ``plant``: a :class:`fivebar_daq.plant.FiveBarPlant`-like object (``reset(q, qd)``,
+    ``plant``: a :class:`fivebar_dynamics.plant.FiveBarPlant`-like object (``reset(q, qd)``,
     ``set_torque``, ``set_external_force``, ``advance``, ``state``, ``kinematics``, and
     ``kinetic_energy()`` or ``energy()``); it is reset. The wall (``VirtualWall`` through the
     :class:`~fivebar_controller.force.ForceController`, default one on the plant's

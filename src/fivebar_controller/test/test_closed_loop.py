@@ -11,7 +11,7 @@ import math
 import signal
 import time
 
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import THESIS_STEP_TARGET
 from fivebar_msgs.msg import ControllerState

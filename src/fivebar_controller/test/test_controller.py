@@ -7,7 +7,7 @@ from fivebar_controller.controller import FiveBarController, HapticSetup
 from fivebar_controller.force import FrictionModel
 from fivebar_controller.haptics import VirtualWall
 from fivebar_controller.pid import PidConfig
-from fivebar_daq.plant import FiveBarPlant, PlantParams
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import HOME_ANGLES, THESIS_STEP_TARGET, TORQUE_LIMIT
 import numpy as np

@@ -4,7 +4,7 @@ import math
 
 from fivebar_controller.force import (ForceController, FrictionModel, PointKinematics,
                                       singularity_scale)
-from fivebar_daq.plant import FiveBarPlant, PlantParams
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.geometry import FiveBarGeometry
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import HOME_ANGLES, TORQUE_LIMIT

@@ -17,7 +17,7 @@ import math
 import time
 
 from fivebar_controller.controller import HAPTIC_PARAMETERS
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES, TORQUE_LIMIT
 from fivebar_msgs.msg import ControllerState

@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from fivebar_daq.daq_node import OUTPUTS_SAFE
 from fivebar_daq.hardware import HardwareInterface
 from fivebar_daq.io_loop import IoCore
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES, THESIS_STEP_TARGET
 from fivebar_msgs.msg import ControllerState

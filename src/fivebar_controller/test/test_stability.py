@@ -9,7 +9,7 @@ from fivebar_controller.stability import (check_wall, device_damping,
                                           suggest_wall_stiffness,
                                           velocity_filter_alpha, wall_device_damping,
                                           WallExperiment)
-from fivebar_daq.plant import FiveBarPlant
+from fivebar_dynamics.plant import FiveBarPlant
 from fivebar_kinematics.kinematics import FiveBarKinematics
 import numpy as np
 import pytest

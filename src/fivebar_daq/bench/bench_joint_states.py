@@ -135,7 +135,7 @@ def main(argv=None):
                         help='realtime_priority parameter of the node (0: normal scheduling)')
     args = parser.parse_args(argv)
 
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
     domain = testing.setup_test_domain()  # LOCALHOST + a free ROS_DOMAIN_ID of our own
     print(f'fake_hardware_node /joint_states, {args.duration:g} s per run, ROS_DOMAIN_ID '
           f'{domain}, commands {"on" if args.commands else "off"}, realtime_priority '

@@ -30,13 +30,13 @@ import time
 import numpy as np
 
 try:
-    from fivebar_daq.plant import FiveBarPlant, PlantParams
+    from fivebar_dynamics.plant import FiveBarPlant, PlantParams
     from fivebar_daq.sim_hardware import SimulatedHardware
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
     sys.path.insert(0, os.path.join(here, '..'))
     sys.path.insert(0, os.path.join(here, '..', '..', 'fivebar_kinematics'))
-    from fivebar_daq.plant import FiveBarPlant, PlantParams
+    from fivebar_dynamics.plant import FiveBarPlant, PlantParams
     from fivebar_daq.sim_hardware import SimulatedHardware
 from fivebar_kinematics import rig
 

@@ -159,7 +159,7 @@ _SIM_PARAMETERS = {
 
 
 def _plant_parameter_defaults() -> dict:
-    from fivebar_daq.plant import PlantParams
+    from fivebar_dynamics.plant import PlantParams
     return {f'plant.{name}': value for name, value in PlantParams().to_dict().items()}
 
 

@@ -40,7 +40,7 @@ from fivebar_kinematics.geometry import FiveBarGeometry
 import numpy as np
 
 from .hardware import HardwareError, HardwareInterface, volts_to_torque
-from .plant import FiveBarPlant, PlantParams, PlantState
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams, PlantState
 
 
 #: Accepted values of SimulatedHardwareConfig.clock.

@@ -19,7 +19,7 @@ from fivebar_daq.daq_node import (Backend, DAQ_PARAMETER_NAMES, HardwareNode, LO
                                   nidaqmx_backend, simulated_backend)
 from fivebar_daq.hardware import DaqConfig, HardwareError, HardwareInterface
 from fivebar_kinematics import rig
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np

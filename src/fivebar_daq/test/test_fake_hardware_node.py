@@ -16,7 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from fivebar_daq.daq_node import OUTPUTS_SAFE
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from geometry_msgs.msg import WrenchStamped
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState

@@ -3,7 +3,7 @@
 import math
 
 from fivebar_daq.hardware import HardwareError, HardwareInterface
-from fivebar_daq.plant import PlantParams
+from fivebar_dynamics.plant import PlantParams
 from fivebar_daq.sim_hardware import SimulatedHardware, SimulatedHardwareConfig
 from fivebar_kinematics import rig
 import numpy as np

@@ -92,7 +92,7 @@ def library_figures(n_points):
 def service_figures(calls):
     """Start a kinematics_node, time ``calls`` round trips of each service; return rows."""
     try:
-        from fivebar_kinematics import testing
+        from fivebar_testing import harness as testing
         from fivebar_msgs.srv import ForwardKinematics, InverseKinematics
         import rclpy
         from rclpy.executors import SingleThreadedExecutor

@@ -14,7 +14,10 @@ VOLTS_PER_NM = 91.35
 #: Analog output clamp (V), symmetric.
 VOLTAGE_LIMIT = 9.5
 #: Largest torque the voltage clamp lets through (N·m), about 0.104 N·m.
-TORQUE_LIMIT = VOLTAGE_LIMIT / VOLTS_PER_NM
+MAX_TORQUE = VOLTAGE_LIMIT / VOLTS_PER_NM
+#: Default torque limit of every node (N·m): just below what the clamp lets through, so the
+#: limit, not the clamp, bounds the output (the DAQ and the controller share it; rig.yaml).
+TORQUE_LIMIT = 0.1
 
 #: Angular encoders: pulses per revolution; decoded X4 gives four counts per pulse.
 PULSES_PER_REV = 9750

@@ -2,7 +2,7 @@
 Tests of kinematics_node: its pure helpers, then the installed node in a subprocess.
 
 The process tests start ``kinematics_node`` from its installed executable (as ``ros2 run``
-would) through the harness ``fivebar_kinematics.testing`` (own ROS_DOMAIN_ID, localhost
+would) through the harness ``fivebar_testing.harness`` (own ROS_DOMAIN_ID, localhost
 discovery, readiness polling, cleanup), and talk to it from a client node in this process.
 """
 
@@ -10,7 +10,7 @@ import math
 import os
 import time
 
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 from fivebar_kinematics.geometry import FiveBarGeometry, GeometryError
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.kinematics_node import (

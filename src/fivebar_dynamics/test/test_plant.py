@@ -2,7 +2,7 @@
 
 import math
 
-from fivebar_daq.plant import FiveBarPlant, PlantError, PlantParams
+from fivebar_dynamics.plant import FiveBarPlant, PlantError, PlantParams
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
 import numpy as np

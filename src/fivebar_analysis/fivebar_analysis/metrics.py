@@ -1,7 +1,7 @@
 """
 Step-response and loop-timing metrics (functional core: numpy only, no ROS).
 
-Shared by the gain study (:mod:`fivebar_controller.gain_study`) and the session analysis
+Shared by the gain study (:mod:`fivebar_analysis.gain_study`) and the session analysis
 (``fivebar_bringup.analyze_session``), so both report the same numbers for the same arrays.
 
 Definitions (``t`` in s, relative to the step instant ``t_step``, default the first sample):

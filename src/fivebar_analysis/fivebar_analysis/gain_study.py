@@ -15,18 +15,18 @@ anti-windup, ±9.5 V clamp) and its gains replaced:
   values it held: Kp = 0.06 and Kd = 0.005 are *our* choice, the Kp of its other sweeps and
   its Kd sweep's middle value).
 
-The runs are offline (:func:`fivebar_controller.offline.simulate_step`: ``fivebar_daq``'s
+The runs are offline (:func:`fivebar_analysis.offline.simulate_step`: ``fivebar_daq``'s
 simulated rig and DAQ cycle with the same :class:`FiveBarController` as
 ``pid_controller_node``, lock-step, no ROS). For each run: rise time, 2 % settling time (to
 the target, and to the resting position), overshoot, steady-state error (mm, degrees), peak
-motor velocity, peak voltage and time in saturation (:mod:`fivebar_controller.metrics`),
+motor velocity, peak voltage and time in saturation (:mod:`fivebar_analysis.metrics`),
 printed as a table and written to ``DIR/gain_study.csv``; five figures per sweep
 (``DIR/<sweep>_<quantity>.png``): end-effector position error, motor-angle error, end-effector
 position, motor angles, motor velocities, one line per gain value.
 
 ``--ros`` adds one run through the real ROS transport: fake_hardware_node, kinematics_node and
 pid_controller_node as processes (own ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
-via ``fivebar_kinematics.testing``), the target published on ``/fivebar/target``,
+via ``fivebar_testing.harness``), the target published on ``/fivebar/target``,
 ``/fivebar/controller_state`` recorded for the duration; its metrics are printed next to the
 offline run of the same gains (``DIR/ros_comparison.csv``, ``DIR/ros_vs_offline.png``).
 """
@@ -41,13 +41,13 @@ import os
 import sys
 import time
 
-from fivebar_daq.plant import PlantParams
+from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
 import numpy as np
 
 from . import metrics
 from .offline import Run, simulate_step
-from .pid import PidConfig
+from fivebar_controller.pid import PidConfig
 
 #: Held gains of the Ki sweep, not printed in the thesis: our choice (N·m/rad, N·m·s/rad).
 KI_SWEEP_HELD_KP = 0.06
@@ -393,7 +393,7 @@ def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
     the target. Every process is stopped on the way out. Raises RuntimeError with the node logs
     when the graph does not come up or the target is not taken.
     """
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
     from fivebar_kinematics.kinematics import FiveBarKinematics
     from fivebar_msgs.msg import ControllerState
     from geometry_msgs.msg import PointStamped

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from fivebar_controller import metrics
-from fivebar_controller.metrics import (cartesian_step_metrics, format_table, loop_timing,
+from fivebar_analysis import metrics
+from fivebar_analysis.metrics import (cartesian_step_metrics, format_table, loop_timing,
                                         saturation_time, step_metrics, step_response_summary)
 
 RATE = 1000.0

@@ -15,7 +15,7 @@ This module imports rclpy only inside the functions that need it.
 
 Example::
 
-    from fivebar_kinematics import testing
+    from fivebar_testing import harness as testing
 
     domain = testing.setup_test_domain()
     with testing.NodeProcess() as node:

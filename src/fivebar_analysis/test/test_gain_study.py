@@ -12,9 +12,9 @@ from concurrent.futures import ProcessPoolExecutor
 import math
 import os
 
-from fivebar_controller import gain_study
-from fivebar_controller.gain_study import findings, SWEEPS
-from fivebar_controller.offline import simulate_step
+from fivebar_analysis import gain_study
+from fivebar_analysis.gain_study import findings, SWEEPS
+from fivebar_analysis.offline import simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_kinematics import rig
 import pytest

@@ -34,7 +34,7 @@ import math
 import time
 
 from fivebar_daq.io_loop import DEFAULT_VELOCITY_CUTOFF_HZ, IoCore
-from fivebar_daq.plant import PlantParams
+from fivebar_dynamics.plant import PlantParams
 from fivebar_daq.sim_hardware import SimulatedHardware, SimulatedHardwareConfig
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
@@ -42,8 +42,8 @@ from fivebar_kinematics.kinematics import FiveBarKinematics
 import numpy as np
 
 from . import metrics
-from .controller import FiveBarController
-from .pid import PidConfig
+from fivebar_controller.controller import FiveBarController
+from fivebar_controller.pid import PidConfig
 
 #: Series of a :class:`Run`, each (N, 2) except ``t`` (N,): name -> unit.
 SERIES = {
@@ -124,7 +124,7 @@ def _gain(value):
 
 def step_summary(run, settle_band=metrics.SETTLE_BAND, ss_fraction=metrics.SS_FRACTION):
     """
-    Return :func:`fivebar_controller.metrics.step_response_summary` of a run, plus one key.
+    Return :func:`fivebar_analysis.metrics.step_response_summary` of a run, plus one key.
 
     The summary is taken on the end effector (rise time, 2 % settling time, overshoot,
     steady-state error in mm) and the joints (steady-state error in degrees), with the peak
@@ -174,7 +174,7 @@ def simulate_step(pid_config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DU
 
     ``pid_config`` (:class:`PidConfig`, e.g. ``PidConfig.thesis().replace(kp=0.1)``) is the
     controller's law; ``duration`` (s) the span recorded after the step, ``rate_hz`` the loop
-    rate (the DAQ's); ``plant_params`` (:class:`~fivebar_daq.plant.PlantParams`, default the
+    rate (the DAQ's); ``plant_params`` (:class:`~fivebar_dynamics.plant.PlantParams`, default the
     plant's defaults) the simulated mechanism; ``seed`` seeds the plant and encoder noise (both
     off by default: the run is deterministic anyway).
 

@@ -2,9 +2,9 @@
 
 import math
 
-from fivebar_controller.offline import Run, simulate_step, step_summary
+from fivebar_analysis.offline import Run, simulate_step, step_summary
 from fivebar_controller.pid import PidConfig
-from fivebar_daq.plant import PlantParams
+from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
 from fivebar_kinematics.kinematics import FiveBarKinematics
 import numpy as np

@@ -1,4 +1,4 @@
-"""Tests of the node-test harness fivebar_kinematics.testing (with plain python children)."""
+"""Tests of the node-test harness fivebar_testing.harness (with plain python children)."""
 
 import errno
 import fcntl
@@ -9,7 +9,7 @@ import sys
 import textwrap
 import time
 
-from fivebar_kinematics import testing
+from fivebar_testing import harness as testing
 import pytest
 import yaml
 
@@ -66,7 +66,7 @@ def test_domain_ids_distinct_across_processes_and_released_at_exit():
     code = textwrap.dedent(f'''
         import sys
         sys.path.insert(0, {PACKAGE_PARENT!r})
-        from fivebar_kinematics import testing
+        from fivebar_testing import harness as testing
         print(testing.allocate_domain_id(), flush=True)
         sys.stdin.read()  # hold the id until the parent closes stdin
     ''')

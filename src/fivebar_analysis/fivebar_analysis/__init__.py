@@ -1,0 +1,1 @@
+"""Offline analysis: step metrics, offline closed loop, gain study."""

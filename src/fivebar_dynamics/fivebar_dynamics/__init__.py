@@ -1,0 +1,1 @@
+"""Rigid-body dynamics and forward simulation of the five-bar (no rclpy)."""

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>fivebar_dynamics</name>
+  <version>0.1.0</version>
+  <description>Rigid-body dynamics of the five-bar (mass matrix, Coriolis, gravity, friction, stops) and its forward simulation; numpy, no rclpy.</description>
+  <maintainer email="fivebar@example.com">fivebar developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>fivebar_kinematics</exec_depend>
+  <exec_depend>fivebar_parameters</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>fivebar_testing</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

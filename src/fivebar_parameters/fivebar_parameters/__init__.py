@@ -1,0 +1,1 @@
+"""Declarative parameter specs of the fivebar nodes and their rclpy binding."""
