@@ -35,58 +35,18 @@ from typing import Callable, NamedTuple, Optional
 
 from fivebar_daq.command import CommandError, CommandSlot, parse_effort_command
 from fivebar_daq.watchdog import Watchdog
+from fivebar_dynamics.sensing import VelocityFilter  # noqa: F401  (re-exported)
 from fivebar_kinematics import rig
 import numpy as np
 
-#: Default torque limit (N·m): a round value a little below what the ±9.5 V clamp lets through
-#: (9.5 / 91.35 = 0.104 N·m), i.e. 9.135 V; the tests check it stays below rig.TORQUE_LIMIT.
-DEFAULT_TORQUE_LIMIT = 0.1
+#: Default torque limit (N·m): the rig's (shared by every node, fivebar_kinematics.params).
+DEFAULT_TORQUE_LIMIT = rig.TORQUE_LIMIT
 #: Default cutoff (Hz) of the first-order low-pass on the finite-difference velocity.
 DEFAULT_VELOCITY_CUTOFF_HZ = 20.0
 #: Default command watchdog timeout (s).
 DEFAULT_COMMAND_TIMEOUT = 0.05
 #: Highest loop rate accepted (Hz).
 MAX_RATE_HZ = 5000.0
-
-
-class VelocityFilter:
-    """
-    Finite-difference velocity through a first-order low-pass filter.
-
-    v_raw = (q_k − q_{k−1}) / dt;  v_k = v_{k−1} + a (v_raw − v_{k−1}),  a = 1 − exp(−2π f_c dt),
-    the exact discretisation of τ v̇ + v = v_raw with τ = 1 / (2π f_c) for the actual ``dt``.
-    The first sample after `reset` gives zero velocity.
-    """
-
-    def __init__(self, cutoff_hz: float, size: int = 2):
-        """Set the cutoff frequency (Hz, finite, > 0) and the number of joints."""
-        cutoff_hz = float(cutoff_hz)
-        if not math.isfinite(cutoff_hz) or cutoff_hz <= 0:
-            raise ValueError(
-                f"velocity_filter_cutoff_hz must be finite and > 0, got {cutoff_hz!r}")
-        self.cutoff_hz = cutoff_hz
-        self._size = size
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the previous sample; the next `update` returns zero velocity."""
-        self._q = None
-        self._v = np.zeros(self._size)
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """Copy of the last filtered velocity."""
-        return self._v.copy()
-
-    def update(self, q, dt: float) -> np.ndarray:
-        """Feed the position ``q`` sampled ``dt`` seconds after the previous one; return v."""
-        q = np.array(q, dtype=float)
-        if self._q is not None and dt > 0:
-            raw = (q - self._q) / dt
-            alpha = -math.expm1(-2.0 * math.pi * self.cutoff_hz * dt)
-            self._v = self._v + alpha * (raw - self._v)
-        self._q = q
-        return self._v.copy()
 
 
 class PeriodStats:

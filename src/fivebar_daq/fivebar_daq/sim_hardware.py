@@ -34,6 +34,7 @@ import random
 import time
 from typing import Any, Mapping, Optional, Tuple
 
+from fivebar_dynamics.sensing import quantize
 from fivebar_kinematics.checks import finite_number
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
@@ -283,7 +284,7 @@ class SimulatedHardware(HardwareInterface):
         for j in range(2):
             travel = q[j] - self._origin[j]
             if cfg.quantize:
-                travel = math.floor(travel / res + 0.5) * res
+                travel = quantize(travel, res)
             out[j] = start + travel
             if noise:
                 out[j] += self._noise_rng.gauss(0.0, noise)

@@ -170,10 +170,10 @@ def test_torque_limit_clips_and_counts_saturation():
 
 
 def test_default_torque_limit_below_clamp_and_excess_rejected():
-    assert DEFAULT_TORQUE_LIMIT < rig.TORQUE_LIMIT
+    assert DEFAULT_TORQUE_LIMIT == rig.TORQUE_LIMIT < rig.MAX_TORQUE
     hw = RecordingHardware()
     with pytest.raises(ValueError, match='torque_limit'):
-        IoCore(hw, torque_limit=rig.TORQUE_LIMIT * 1.01)
+        IoCore(hw, torque_limit=rig.MAX_TORQUE * 1.01)
     with pytest.raises(ValueError, match='torque_limit'):
         IoCore(hw, torque_limit=float('nan'))
     with pytest.raises(ValueError, match='rate_hz'):

@@ -64,47 +64,17 @@ import random
 from typing import Optional, Tuple
 
 from fivebar_kinematics.checks import finite_number
+from fivebar_parameters.spec import ParameterError
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
 from fivebar_kinematics.kinematics import FiveBarKinematics
 import numpy as np
 
+from .params import PLANT_SPEC
+
 
 class PlantError(RuntimeError):
     """The simulation reached a state it cannot continue from (should not happen)."""
-
-
-def _pair(name, value, minimum=0.0):
-    try:
-        out = tuple(float(v) for v in value)
-    except TypeError:
-        out = (float(value), float(value))
-    if len(out) != 2:
-        raise ValueError(f'PlantParams.{name}: expected 2 values (theta1, theta2), got {value!r}')
-    for v in out:
-        if not math.isfinite(v) or v < minimum:
-            raise ValueError(f'PlantParams.{name}: values must be finite and >= {minimum}, '
-                             f'got {value!r}')
-    return out
-
-
-def _quad(name, value, positive=False):
-    try:
-        out = tuple(float(v) for v in value)
-    except TypeError:
-        raise ValueError(f'PlantParams.{name}: expected 4 values (links 1..4), got {value!r}')
-    if len(out) != 4:
-        raise ValueError(f'PlantParams.{name}: expected 4 values (links 1..4), got {value!r}')
-    for v in out:
-        if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
-            kind = '> 0' if positive else '>= 0'
-            raise ValueError(f'PlantParams.{name}: values must be finite and {kind}, '
-                             f'got {value!r}')
-    return out
-
-
-def _scalar(name, value, minimum=0.0, strict=False):
-    return finite_number(value, f'PlantParams.{name}', minimum, strict)
 
 
 @dataclass(frozen=True)
@@ -163,40 +133,24 @@ class PlantParams:
     torque_noise: float = 0.0
 
     def __post_init__(self):
-        """Validate and normalise every field; raise ValueError naming the bad one."""
-        set_ = object.__setattr__
-        set_(self, 'link_mass', _quad('link_mass', self.link_mass, positive=True))
-        set_(self, 'link_com', _quad('link_com', self.link_com))
-        set_(self, 'link_inertia', _quad('link_inertia', self.link_inertia))
-        set_(self, 'rotor_inertia', _pair('rotor_inertia', self.rotor_inertia))
-        set_(self, 'end_effector_mass', _scalar('end_effector_mass', self.end_effector_mass))
-        set_(self, 'viscous_friction', _pair('viscous_friction', self.viscous_friction))
-        set_(self, 'coulomb_friction', _pair('coulomb_friction', self.coulomb_friction))
-        set_(self, 'static_friction', _pair('static_friction', self.static_friction))
-        for j in range(2):
-            if self.static_friction[j] < self.coulomb_friction[j]:
-                raise ValueError('PlantParams.static_friction must be >= coulomb_friction '
-                                 f'(got {self.static_friction} < {self.coulomb_friction})')
-        set_(self, 'stick_velocity', _scalar('stick_velocity', self.stick_velocity))
-        if self.gravity_direction is not None:
-            gd = _pair('gravity_direction', self.gravity_direction, minimum=-math.inf)
-            norm = math.hypot(*gd)
-            if norm < 1e-9:
-                raise ValueError('PlantParams.gravity_direction must be None (no gravity) or a '
-                                 f'nonzero in-plane vector, got {self.gravity_direction!r}')
-            set_(self, 'gravity_direction', (gd[0] / norm, gd[1] / norm))
-        set_(self, 'gravity', _scalar('gravity', self.gravity))
-        for name in ('stop_stiffness', 'stop_damping', 'elbow_clearance', 'stretch_margin',
-                     'elbow_stop_stiffness', 'elbow_stop_damping', 'torque_noise'):
-            set_(self, name, _scalar(name, getattr(self, name)))
-        mds = _scalar('min_distal_sine', self.min_distal_sine, strict=True)
-        if mds >= 1.0:
-            raise ValueError(f'PlantParams.min_distal_sine must be in (0, 1), got {mds!r}')
-        set_(self, 'min_distal_sine', mds)
-        hz = _scalar('substep_hz', self.substep_hz)
-        if hz < 2000.0:
-            raise ValueError(f'PlantParams.substep_hz must be >= 2000 Hz, got {hz!r}')
-        set_(self, 'substep_hz', hz)
+        """Validate and normalise every field from PLANT_SPEC; ValueError naming the bad one."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        if values['gravity_direction'] is None:
+            values['gravity_direction'] = (0.0, 0.0)
+        for param in PLANT_SPEC:  # a per-joint value given once holds for both joints
+            value = values[param.name]
+            if param.length == 2 and isinstance(value, (int, float)) \
+                    and not isinstance(value, bool):
+                values[param.name] = (value, value)
+        try:
+            out = PLANT_SPEC.validate(values)
+        except ParameterError as error:
+            raise ValueError(f'PlantParams.{error}') from None
+        gd = out['gravity_direction']
+        norm = math.hypot(*gd)
+        out['gravity_direction'] = None if norm == 0.0 else (gd[0] / norm, gd[1] / norm)
+        for name, value in out.items():
+            object.__setattr__(self, name, value)
 
     @classmethod
     def field_names(cls):

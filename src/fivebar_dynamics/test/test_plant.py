@@ -332,7 +332,7 @@ def test_bad_inputs_raise_and_change_nothing():
     {'link_mass': (0.01, 0.0, 0.01, 0.01)}, {'link_mass': (0.01, 0.01)},
     {'link_inertia': (-1e-6, 0.0, 0.0, 0.0)}, {'rotor_inertia': (1e-6, math.nan)},
     {'coulomb_friction': 2e-3, 'static_friction': 1e-3}, {'substep_hz': 1000.0},
-    {'gravity_direction': (0.0, 0.0)}, {'min_distal_sine': 0.0}, {'stop_stiffness': -1.0},
+    {'gravity_direction': (math.nan, 1.0)}, {'min_distal_sine': 0.0}, {'stop_stiffness': -1.0},
     {'end_effector_mass': math.inf}, {'stick_velocity': True},
 ])
 def test_params_reject_bad_values(bad):
