@@ -63,7 +63,6 @@ import math
 import random
 from typing import Optional, Tuple
 
-from fivebar_kinematics.checks import finite_number
 from fivebar_parameters.spec import ParameterError
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry

@@ -25,7 +25,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.parameter import Parameter
 
-from .spec import ParameterError, short, Spec
+from .spec import ParameterError, plain, short, Spec  # noqa: F401  (plain re-exported)
 
 _TYPES = {
     'bool': ParameterType.PARAMETER_BOOL,
@@ -40,15 +40,6 @@ _TYPES = {
 
 #: Longest reason written to the log for a refused change.
 MAX_LOG_CHARS = 300
-
-
-def plain(value: Any) -> Any:
-    """Return a parameter value as plain Python (array.array, numpy arrays → list)."""
-    if hasattr(value, 'tolist'):
-        return value.tolist()
-    if isinstance(value, tuple):
-        return list(value)
-    return value
 
 
 def descriptor(param) -> ParameterDescriptor:
@@ -211,8 +202,8 @@ class RigConsensus:
         theirs = dict(zip(names, values))
         diffs = []
         for name, mine in self.values.items():
-            if name in theirs and abs(theirs[name] - mine) > self.TOLERANCE * max(1.0,
-                                                                                 abs(mine)):
+            tolerance = self.TOLERANCE * max(1.0, abs(mine))
+            if name in theirs and abs(theirs[name] - mine) > tolerance:
                 diffs.append(f'{name} {theirs[name]!r} there vs {mine!r} here')
         return ', '.join(diffs)
 

@@ -49,6 +49,15 @@ def short(value: Any, limit: int = MAX_VALUE_CHARS) -> str:
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
+def plain(value: Any) -> Any:
+    """Return a parameter value as plain Python (array.array, numpy arrays, tuples → list)."""
+    if hasattr(value, 'tolist'):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
 def _infer_type(default: Any) -> str:
     if isinstance(default, bool):
         return 'bool'
@@ -264,7 +273,7 @@ class Spec:
     def validate(self, values: Mapping[str, Any], base: Optional[Mapping[str, Any]] = None,
                  partial: bool = False) -> Dict[str, Any]:
         """
-        Return the full normalised value dict: ``base`` (default: the defaults) updated by ``values``.
+        Return the full normalised values: ``base`` (default: the defaults) updated by ``values``.
 
         Unknown names, a value outside its parameter's rule or a combination refused by a
         cross check raise :class:`ParameterError` with the reason; nothing is returned then.
