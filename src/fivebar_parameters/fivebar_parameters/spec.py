@@ -331,7 +331,10 @@ def yaml_value(value: Any) -> str:
         return str(value)
     if isinstance(value, float):
         text = repr(value)
-        return text if ('.' in text or 'e' in text or 'n' in text) else text + '.0'
+        mantissa, e, exponent = text.partition('e')
+        if '.' not in mantissa:  # YAML 1.1 (PyYAML, rcl) reads 1e-05 as a string, 1.0e-05 not
+            mantissa += '.0'
+        return mantissa + e + exponent
     if isinstance(value, str):
         plain = value and value.strip() == value and not any(c in value for c in ':#[]{},\'"') \
             and value.lower() not in ('true', 'false', 'yes', 'no', 'on', 'off', 'null', '~')
