@@ -159,7 +159,7 @@ setup_system() {
     local pair mod dist
     for pair in colcon_core:colcon-common-extensions colcon_ros:colcon-ros pytest:pytest \
                 hypothesis:hypothesis rosbags:rosbags nidaqmx:nidaqmx matplotlib:matplotlib \
-                flake8:flake8 pydocstyle:pydocstyle; do
+                flake8:flake8 pydocstyle:pydocstyle importlinter:import-linter; do
         mod="${pair%%:*}"; dist="${pair#*:}"
         "$py" -c "import $mod" 2>/dev/null || pkgs+=("$(pinned "$dist")")
     done
