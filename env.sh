@@ -1,7 +1,8 @@
 # shellcheck shell=bash
 # Source me (bash): `source env.sh` from any directory gives a shell with the fivebar workspace
 # ready: ROS 2 Jazzy from /opt/ros/jazzy (or FIVEBAR_ROS_SETUP) when installed, else the ROS
-# wheels of .venv; then the built workspace (install/setup.bash) if it exists. Also sets the
+# wheels of .venv (with the ros2 CLI and launch that scripts/setup.sh builds into
+# .venv/ros2-tools); then the built workspace (install/setup.bash) if it exists. Also sets the
 # network rule: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_DOMAIN_ID (default 7, keeps an
 # existing value). Installs nothing: run `make build` (or scripts/setup.sh) first.
 # Set FIVEBAR_ENV_NO_OVERLAY=1 to skip install/setup.bash (the build scripts do).
@@ -35,6 +36,11 @@ elif [ -x "$_fivebar_root/.venv/bin/python" ]; then
     _fivebar_prepend PATH "$VIRTUAL_ENV/bin"
     _fivebar_prepend AMENT_PREFIX_PATH "$VIRTUAL_ENV"
     _fivebar_prepend CMAKE_PREFIX_PATH "$VIRTUAL_ENV"
+    if [ -f "$VIRTUAL_ENV/ros2-tools/local_setup.bash" ]; then
+        # the ros2 CLI and launch built from source by scripts/setup.sh
+        # shellcheck disable=SC1091
+        source "$VIRTUAL_ENV/ros2-tools/local_setup.bash"
+    fi
 else
     echo "fivebar env.sh: no $_fivebar_ros_setup and no .venv yet: run 'make build' first" >&2
     _fivebar_ok=0

@@ -183,8 +183,30 @@ mkdir -p "$ROOT/build"
 exec 8>"$ROOT/build/.fivebar-setup.lock"
 flock -w 900 8 || die "another setup has held $ROOT/build/.fivebar-setup.lock for 15 min"
 
+# venv mode: the ROS 2 user tools (ros2 CLI, launch, launch_ros, launch_testing) are not on
+# PyPI; build them from the Jazzy sources in ../shared/ros2-tools (or FIVEBAR_ROS2_TOOLS) into
+# .venv/ros2-tools, where env.sh finds them. build.sh is a no-op when nothing changed. Without
+# that folder the tools are missing: the tests that need them skip with the reason.
+setup_ros2_tools() {
+    local src="${FIVEBAR_ROS2_TOOLS:-$ROOT/../shared/ros2-tools}"
+    if [ ! -x "$src/build.sh" ]; then
+        say "no ROS 2 user tools source at $src (ros2 CLI and launch unavailable; their tests skip)"
+        return 0
+    fi
+    local t0=$SECONDS out
+    if ! out="$(set +u; FIVEBAR_ENV_NO_OVERLAY=1 source "$ROOT/env.sh" >/dev/null \
+                && "$src/build.sh" "$VENV/ros2-tools" 2>&1)"; then
+        echo "$out" >&2
+        die "building the ROS 2 user tools failed (log: $VENV/ros2-tools/.ros2-tools/build.log)"
+    fi
+    if [ $((SECONDS - t0)) -gt 2 ]; then
+        say "built the ros2 CLI and launch into .venv/ros2-tools in $((SECONDS - t0)) s"
+    fi
+}
+
 if [ -f "$ROS_SETUP" ]; then
     setup_system
 else
     setup_venv
+    setup_ros2_tools
 fi
