@@ -12,11 +12,11 @@
   <exec_depend>fivebar_parameters</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
 
+  <test_depend>ament_index_python</test_depend>
+  <test_depend>rcl_interfaces</test_depend>
+  <test_depend>python3-yaml</test_depend>
   <test_depend>python3-hypothesis</test_depend>
 
   <test_depend>fivebar_testing</test_depend>

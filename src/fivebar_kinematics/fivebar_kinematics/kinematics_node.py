@@ -1,15 +1,17 @@
 """
 ROS 2 shell around :class:`~fivebar_kinematics.kinematics.FiveBarKinematics`.
 
-``ros2 run fivebar_kinematics kinematics_node``
+``ros2 run fivebar_kinematics kinematics_node [--ros-args --params-file <rig.yaml> ...]``
 
-Parameters (all runtime-changeable; a change is validated as a whole new geometry and refused
-with its reason if the mechanism it describes is unusable, keeping the old one):
-
-* ``l0`` .. ``l4`` (m), ``theta1_min``/``theta1_max``/``theta2_min``/``theta2_max`` (rad),
-  ``fk_mode``/``elbow1``/``elbow2`` (+1/-1), ``singularity_threshold`` — the fields of
-  :class:`~fivebar_kinematics.geometry.FiveBarGeometry`, with its defaults;
-* ``frame_id`` (default ``fivebar_base``): the frame of the published end-effector topics.
+Parameters: :data:`NODE_SPEC`, the geometry (``GEOMETRY_SPEC`` of
+:mod:`fivebar_kinematics.params`: ``l0`` .. ``l4``, assembly modes, joint limits,
+``singularity_threshold``; the shared rig file's values, read-only, so a runtime change is
+refused) and ``KINEMATICS_NODE_SPEC`` (``frame_id``, default ``fivebar_base``, runtime-
+changeable; ``config/kinematics.yaml``). Declared with their types and ranges (``ros2 param
+describe``); a bad start value stops the node with one line and exit code 1. The geometry
+the node runs with is published on ``fivebar/rig_parameters``
+(:class:`~fivebar_parameters.ros.RigConsensus`), and a peer that runs with another geometry
+is reported.
 
 Services ``/fivebar/inverse_kinematics`` and ``/fivebar/forward_kinematics``
 (``fivebar_msgs/srv``): a request that is NaN/inf, unreachable or past a joint limit is answered
@@ -21,85 +23,32 @@ Topics: subscribes ``/joint_states`` (``theta1``, ``theta2`` found by name, any 
 joint state's stamp. Malformed joint states are dropped with a throttled warning.
 """
 
-import math
 import sys
 
-from fivebar_kinematics.geometry import FiveBarGeometry, GeometryError
+from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.joint_state import parse_joint_state
 from fivebar_kinematics.kinematics import FiveBarKinematics
-from fivebar_kinematics.rig import JOINT_NAMES
+from fivebar_kinematics.params import (GEOMETRY_NAMES, GEOMETRY_SPEC, geometry_from,
+                                       KINEMATICS_NODE_SPEC)
 from fivebar_msgs.srv import ForwardKinematics, InverseKinematics
+from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.spec import ParameterError
 from geometry_msgs.msg import PointStamped, TwistStamped
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-GEOMETRY_PARAMETERS = tuple(FiveBarGeometry().as_dict())
-MODE_PARAMETERS = ('fk_mode', 'elbow1', 'elbow2')
-DEFAULT_FRAME_ID = 'fivebar_base'
+#: Everything the node declares: the rig's geometry and its own parameters.
+NODE_SPEC = GEOMETRY_SPEC + KINEMATICS_NODE_SPEC
 WARN_THROTTLE_S = 5.0
 #: Below this |sin| of the angle between the distal links J does not exist (exact singularity).
 SINGULAR_EPS = 1e-9
 
-_DESCRIPTIONS = {
-    'l0': 'base link O-C (m)',
-    'l1': 'proximal link of motor 1, O-A (m)',
-    'l2': 'distal link A-E (m)',
-    'l3': 'distal link B-E (m)',
-    'l4': 'proximal link of motor 2, C-B (m)',
-    'fk_mode': 'forward kinematics assembly: +1 E left of A->B (thesis, y > 0), -1 the other',
-    'elbow1': 'inverse kinematics branch of chain 1 (+1 thesis elbows out)',
-    'elbow2': 'inverse kinematics branch of chain 2 (-1 thesis elbows out)',
-    'theta1_min': 'lower joint limit of theta1 (rad)',
-    'theta1_max': 'upper joint limit of theta1 (rad)',
-    'theta2_min': 'lower joint limit of theta2 (rad)',
-    'theta2_max': 'upper joint limit of theta2 (rad)',
-    'singularity_threshold': 'flag a configuration near-singular below this sine, in [0, 1)',
-    'frame_id': 'frame of the published end-effector point and velocity',
-}
-
-
-class ParameterError(ValueError):
-    """The node's parameters do not describe a usable configuration."""
-
 
 # ---------------------------------------------------------------------- pure helpers
-def geometry_from_values(values):
-    """
-    Build a validated :class:`FiveBarGeometry` from parameter values.
-
-    ``values`` maps parameter names to plain Python values (as ROS delivers them). Integers are
-    accepted for lengths and limits; the modes must be ±1. Raises :class:`GeometryError` with a
-    one-line reason for anything unusable, including a value of the wrong type.
-    """
-    kwargs = {}
-    for name in GEOMETRY_PARAMETERS:
-        if name not in values:
-            continue
-        value = values[name]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise GeometryError(f'parameter {name} must be a number, got {value!r}')
-        if name in MODE_PARAMETERS:
-            if not (math.isfinite(value) and float(value).is_integer()):
-                raise GeometryError(f'{name} must be +1 or -1, got {value!r}')
-            value = int(value)
-        else:
-            value = float(value)
-        kwargs[name] = value
-    return FiveBarGeometry(**kwargs)
-
-
-def check_frame_id(value):
-    """Return ``value`` if it is a usable frame id, else raise :class:`ValueError`."""
-    if not isinstance(value, str) or not value.strip():
-        raise ValueError(f'frame_id must be a non-empty string, got {value!r}')
-    return value
-
-
 def end_effector_position(kin, theta):
     """
     Return the end-effector position (m) for one measured configuration ``theta`` (rad).
@@ -137,23 +86,17 @@ class KinematicsNode(Node):
     """Forward/inverse kinematics services and end-effector state publisher."""
 
     def __init__(self, **kwargs):
-        """Declare parameters and validate them; raise :class:`ParameterError` if unusable."""
+        """Declare and validate the parameters; raise :class:`ParameterError` if unusable."""
         super().__init__('kinematics_node', **kwargs)
-        defaults = FiveBarGeometry().as_dict()
-        for name in GEOMETRY_PARAMETERS:
-            self.declare_parameter(name, defaults[name], ParameterDescriptor(
-                description=_DESCRIPTIONS[name], dynamic_typing=True))
-        self.declare_parameter('frame_id', DEFAULT_FRAME_ID, ParameterDescriptor(
-            description=_DESCRIPTIONS['frame_id'], dynamic_typing=True))
         try:
-            values = {name: self.get_parameter(name).value for name in GEOMETRY_PARAMETERS}
-            geometry = geometry_from_values(values)
-            self._frame_id = check_frame_id(self.get_parameter('frame_id').value)
-        except (GeometryError, ValueError) as exc:
+            self.parameters = SpecParameters(self, NODE_SPEC, apply=self._apply)
+        except ParameterError:
             self.destroy_node()
-            raise ParameterError(str(exc)) from None
-        self.kinematics = FiveBarKinematics(geometry)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+            raise
+        values = self.parameters.values
+        self.kinematics = FiveBarKinematics(geometry_from(values))
+        self._frame_id = values['frame_id']
+        self.rig = RigConsensus(self, {name: values[name] for name in GEOMETRY_NAMES})
 
         self._ik_srv = self.create_service(
             InverseKinematics, 'fivebar/inverse_kinematics', self._on_inverse)
@@ -164,7 +107,7 @@ class KinematicsNode(Node):
             TwistStamped, 'fivebar/end_effector_velocity', 10)
         self._joint_sub = self.create_subscription(
             JointState, 'joint_states', self._on_joint_state, 10)
-        g = geometry
+        g = self.kinematics.geometry
         self.get_logger().info(
             f'kinematics ready: l0..l4 = {g.l0}, {g.l1}, {g.l2}, {g.l3}, {g.l4} m, '
             f'frame {self._frame_id}')
@@ -174,27 +117,9 @@ class KinematicsNode(Node):
         """Return the frame of the published end-effector topics."""
         return self._frame_id
 
-    # -------------------------------------------------------------- parameters
-    def _on_set_parameters(self, parameters):
-        """Validate a parameter change as a whole new geometry; apply it or refuse it."""
-        try:
-            values = self.kinematics.geometry.as_dict()
-            frame_id = self._frame_id
-            geometry_changed = False
-            for param in parameters:
-                if param.name in GEOMETRY_PARAMETERS:
-                    values[param.name] = param.value
-                    geometry_changed = True
-                elif param.name == 'frame_id':
-                    frame_id = check_frame_id(param.value)
-            kinematics = (FiveBarKinematics(geometry_from_values(values))
-                          if geometry_changed else self.kinematics)
-        except (GeometryError, ValueError) as exc:
-            self.get_logger().warning(f'parameter change refused: {exc}')
-            return SetParametersResult(successful=False, reason=str(exc))
-        self.kinematics = kinematics
-        self._frame_id = frame_id
-        return SetParametersResult(successful=True)
+    def _apply(self, changes, values):
+        """Use an accepted change (only ``frame_id`` can change: the geometry is read-only)."""
+        self._frame_id = values['frame_id']
 
     # -------------------------------------------------------------- services
     def _on_inverse(self, request, response):
@@ -278,7 +203,7 @@ def main(args=None):
             node = KinematicsNode()
         except ParameterError as exc:
             get_logger('kinematics_node').fatal(
-                f'refusing to start, invalid parameters: {exc}')
+                f'refusing to start, invalid parameters: {one_line(exc)}')
             return 1
         try:
             rclpy.spin(node)

@@ -13,6 +13,9 @@ The geometry, the gain and the clamp are read-only at runtime: changed in one no
 would make the others compute with another mechanism; change them in the shared file and
 restart the session. ``torque_limit`` may be lowered at runtime (a node then republishes its
 values, and the others report the difference until they follow).
+
+:data:`KINEMATICS_NODE_SPEC` holds kinematics_node's own parameters (``config/kinematics.yaml``
+is generated from it); the node declares ``GEOMETRY_SPEC + KINEMATICS_NODE_SPEC``.
 """
 
 import math
@@ -89,3 +92,22 @@ Read-only at runtime: change them here and restart the session."""
 def geometry_from(values) -> FiveBarGeometry:
     """Return the FiveBarGeometry of a validated value dict (names of GEOMETRY_SPEC)."""
     return FiveBarGeometry(**{name: values[name] for name in GEOMETRY_NAMES})
+
+
+def _frame_name(value):
+    if not value.strip() or value != value.strip():
+        raise ValueError(f'must be a non-empty frame name without surrounding blanks, '
+                         f'got {value!r}')
+
+
+#: kinematics_node's own parameters (besides the geometry of :data:`GEOMETRY_SPEC`).
+KINEMATICS_NODE_SPEC = Spec((
+    Param('frame_id', 'fivebar_base', 'frame of the published end-effector point and velocity',
+          validator=_frame_name),
+))
+
+KINEMATICS_YAML_HEADER = """\
+Parameters of fivebar_kinematics' kinematics_node (generated from
+fivebar_kinematics.params.KINEMATICS_NODE_SPEC; a test checks it). The geometry is not here:
+it comes from the shared rig file (config/rig.yaml, loaded first), read at start only:
+  kinematics_node --ros-args --params-file <share>/config/rig.yaml --params-file <this file>"""

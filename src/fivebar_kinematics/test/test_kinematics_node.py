@@ -10,34 +10,42 @@ import math
 import os
 import time
 
-from fivebar_testing import harness as testing
-from fivebar_kinematics.geometry import FiveBarGeometry, GeometryError
+from fivebar_kinematics.geometry import FiveBarGeometry
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.kinematics_node import (
-    check_frame_id, end_effector_position, end_effector_velocity, geometry_from_values,
-    GEOMETRY_PARAMETERS, parse_joint_state)
+    end_effector_position, end_effector_velocity, NODE_SPEC, parse_joint_state)
+from fivebar_kinematics.params import (GEOMETRY_NAMES, geometry_from, KINEMATICS_NODE_SPEC,
+                                       KINEMATICS_YAML_HEADER, RIG_SPEC, RIG_YAML_HEADER)
+from fivebar_msgs.msg import RigParameters
 from fivebar_msgs.srv import ForwardKinematics, InverseKinematics
+from fivebar_parameters.spec import ParameterError
+from fivebar_testing import harness as testing
 from geometry_msgs.msg import PointStamped, TwistStamped
 import numpy as np
 import pytest
 import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 import yaml
 
 DEG = math.radians
 KIN = FiveBarKinematics()
 HERE = os.path.dirname(os.path.abspath(__file__))
-CONFIG = os.path.join(HERE, '..', 'config', 'kinematics.yaml')
+CONFIG_DIR = os.path.join(HERE, '..', 'config')
 
 
-# ---------------------------------------------------------------------- pure helpers
-def test_geometry_from_values_defaults_equal_library_defaults():
-    assert geometry_from_values(FiveBarGeometry().as_dict()) == FiveBarGeometry()
-    assert geometry_from_values({}) == FiveBarGeometry()
+# ---------------------------------------------------------------------- the spec, pure
+def test_node_spec_is_the_geometry_and_the_frame():
+    assert set(NODE_SPEC.names) == set(FiveBarGeometry().as_dict()) | {'frame_id'}
+    assert all(NODE_SPEC[name].read_only for name in GEOMETRY_NAMES)
+    assert not NODE_SPEC['frame_id'].read_only
+    assert geometry_from(NODE_SPEC.defaults()) == FiveBarGeometry()
+    assert NODE_SPEC.defaults()['frame_id'] == 'fivebar_base'
 
 
-def test_geometry_from_values_accepts_integers_and_converts_them():
-    g = geometry_from_values({'l2': 1, 'l3': 1, 'fk_mode': -1, 'elbow1': -1.0})
+def test_node_spec_accepts_integers_and_converts_them():
+    values = NODE_SPEC.validate({'l2': 1, 'l3': 1, 'fk_mode': -1, 'elbow1': -1.0})
+    g = geometry_from(values)
     assert isinstance(g.l2, float) and g.l2 == 1.0
     assert g.fk_mode == -1 and isinstance(g.elbow1, int) and g.elbow1 == -1
 
@@ -55,21 +63,17 @@ def test_geometry_from_values_accepts_integers_and_converts_them():
     ({'l0': 1.0}, 'cannot be assembled'),
     ({'theta1_min': 3.0, 'theta1_max': 2.0}, 'theta1'),
     ({'singularity_threshold': 1.5}, 'singularity_threshold'),
+    ({'frame_id': ''}, 'frame_id'),
+    ({'frame_id': '   '}, 'frame_id'),
+    ({'frame_id': 3}, 'frame_id'),
 ])
-def test_geometry_from_values_rejects_with_reason(values, fragment):
-    with pytest.raises(GeometryError, match=fragment):
-        geometry_from_values(values)
+def test_node_spec_rejects_with_reason(values, fragment):
+    with pytest.raises(ParameterError, match=fragment):
+        NODE_SPEC.validate(values)
 
 
-def test_geometry_parameters_are_the_geometry_fields():
-    assert set(GEOMETRY_PARAMETERS) == set(FiveBarGeometry().as_dict())
-
-
-def test_check_frame_id():
-    assert check_frame_id('world') == 'world'
-    for bad in ('', '   ', 3, None):
-        with pytest.raises(ValueError, match='frame_id'):
-            check_frame_id(bad)
+def test_frame_id_accepts_a_name():
+    assert KINEMATICS_NODE_SPEC.validate({'frame_id': 'world'})['frame_id'] == 'world'
 
 
 def test_parse_joint_state_any_order_and_extra_joints():
@@ -129,15 +133,18 @@ def test_end_effector_velocity_rejects_distal_singularity():
         end_effector_velocity(KIN, theta, np.array([0.1, 0.1]))
 
 
-def test_config_yaml_agrees_with_geometry_defaults():
-    with open(CONFIG) as f:
-        params = yaml.safe_load(f)['kinematics_node']['ros__parameters']
-    defaults = FiveBarGeometry().as_dict()
-    assert set(params) == set(defaults) | {'frame_id'}
-    for name, value in defaults.items():
-        assert params[name] == pytest.approx(value, rel=1e-15, abs=0), name
-    assert params['frame_id'] == 'fivebar_base'
-    assert geometry_from_values(params) == FiveBarGeometry()
+def _read(name):
+    with open(os.path.join(CONFIG_DIR, name), encoding='utf-8') as f:
+        return f.read()
+
+
+def test_config_files_are_generated_from_the_specs():
+    assert _read('kinematics.yaml') == KINEMATICS_NODE_SPEC.yaml(KINEMATICS_YAML_HEADER)
+    assert _read('rig.yaml') == RIG_SPEC.yaml(RIG_YAML_HEADER)
+    rig = yaml.safe_load(_read('rig.yaml'))['/**']['ros__parameters']
+    assert geometry_from(NODE_SPEC.validate(rig, partial=True)) == FiveBarGeometry()
+    own = yaml.safe_load(_read('kinematics.yaml'))['/**']['ros__parameters']
+    assert own == {'frame_id': 'fivebar_base'}
 
 
 # ---------------------------------------------------------------------- the node, in a process
@@ -169,10 +176,11 @@ def start_node(proc, **kwargs):
 def node_proc(ros):
     """Return a kinematics_node process started with the installed config file."""
     from ament_index_python.packages import get_package_share_directory
-    config = os.path.join(get_package_share_directory('fivebar_kinematics'), 'config',
-                          'kinematics.yaml')
+    share = os.path.join(get_package_share_directory('fivebar_kinematics'), 'config')
     with testing.NodeProcess('kinematics_node') as proc:
-        start_node(proc, args=['--ros-args', '--params-file', config])
+        # as the launch files do: the shared rig file first, then the node's own defaults
+        start_node(proc, args=['--ros-args', '--params-file', os.path.join(share, 'rig.yaml'),
+                               '--params-file', os.path.join(share, 'kinematics.yaml')])
         yield proc
         assert proc.alive(), proc.log()
         assert proc.stop() == 0, proc.log()
@@ -449,12 +457,31 @@ def set_parameters(node, params, atomically=False, target='/kinematics_node'):
     return [response.result] if atomically else list(response.results)
 
 
+def describe_parameters(node, names, target):
+    """Return the ParameterDescriptors of ``names`` on node ``target``."""
+    from rcl_interfaces.srv import DescribeParameters
+    client = node.create_client(DescribeParameters, f'{target}/describe_parameters')
+    try:
+        request = DescribeParameters.Request(names=list(names))
+        response = testing.call_service(node, client, request, timeout=NODE_TIMEOUT)
+    finally:
+        node.destroy_client(client)
+    return dict(zip(names, response.descriptors))
+
+
+def remaps(node_name, prefix):
+    """Return ``--ros-args`` renaming the node and moving every topic/service under prefix."""
+    args = ['--ros-args', '-r', f'__node:={node_name}']
+    for name in ('/fivebar/inverse_kinematics', '/fivebar/forward_kinematics',
+                 '/fivebar/end_effector', '/fivebar/end_effector_velocity', '/joint_states',
+                 '/fivebar/rig_parameters'):
+        args += ['-r', f'{name}:={prefix}/{name.rsplit("/", 1)[1]}']
+    return args
+
+
 # The node of this test runs next to the module's one, remapped (every name is remappable).
 PARAM_NODE = '/kinematics_node_params'
-PARAM_REMAPS = ['--ros-args', '-r', '__node:=kinematics_node_params']
-for _name in ('/fivebar/inverse_kinematics', '/fivebar/forward_kinematics',
-              '/fivebar/end_effector', '/fivebar/end_effector_velocity', '/joint_states'):
-    PARAM_REMAPS += ['-r', f'{_name}:=/params/{_name.rsplit("/", 1)[1]}']
+PARAM_REMAPS = remaps('kinematics_node_params', '/params')
 
 
 @pytest.fixture
@@ -475,30 +502,81 @@ def test_runtime_parameter_changes(ros, param_clients):
         assert listener.publish_until(msg, lambda: listener.point_for(4000) is not None)
         assert listener.point_for(4000).header.frame_id == 'test_frame'
 
-        for params, fragment in (({'l1': -0.05}, 'l1'), ({'l0': 1.0}, 'cannot be assembled'),
-                                 ({'fk_mode': 2}, 'fk_mode'), ({'l2': 'abc'}, 'l2'),
-                                 ({'frame_id': ''}, 'frame_id')):
+        # `ros2 param describe`: type, range and read-only come from the spec
+        described = describe_parameters(ros, ['l1', 'fk_mode', 'frame_id'], PARAM_NODE)
+        l1 = described['l1']
+        assert l1.read_only and 'range [0.005, 1]' in l1.description
+        assert (l1.floating_point_range[0].from_value, l1.floating_point_range[0].to_value) \
+            == (0.005, 1.0)
+        assert described['fk_mode'].read_only
+        assert not described['frame_id'].read_only
+
+        # The geometry is the shared rig file's, read at start only: a runtime change is
+        # refused, a valid one too (issue 9: one owner per value); frame_id is checked.
+        for params, fragment in (({'l1': 0.09}, 'read-only'), ({'l1': -0.05}, 'read-only'),
+                                 ({'l0': 1.0}, 'read-only'), ({'fk_mode': -1}, 'read-only'),
+                                 ({'l2': 'abc'}, 'read-only'), ({'frame_id': ''}, 'frame_id'),
+                                 ({'frame_id': 3}, 'type')):
             (result,) = set_parameters(ros, params, target=PARAM_NODE)
             assert not result.successful, params
             assert fragment in result.reason, (params, result.reason)
-            response = services.forward(DEG(90), DEG(90))  # the old geometry still holds
+            response = services.forward(DEG(90), DEG(90))  # the geometry still holds
             assert response.success
             assert response.end_effector.y == pytest.approx(0.1931, abs=5e-5)
-        assert proc.log().count('parameter change refused') == 5, proc.log()
+        assert 'parameter change refused: frame_id' in proc.log(), proc.log()
 
-        # a change valid only as a whole, set atomically
+        # a set with a geometry change is refused as a whole: frame_id does not change either
         (result,) = set_parameters(ros, {'l2': 0.13, 'l3': 0.13, 'frame_id': 'other'},
                                    atomically=True, target=PARAM_NODE)
-        assert result.successful, result.reason
-        changed = FiveBarKinematics(FiveBarGeometry(l2=0.13, l3=0.13))
-        response = services.forward(DEG(90), DEG(90))
-        assert [response.end_effector.x, response.end_effector.y] == pytest.approx(
-            changed.forward([DEG(90), DEG(90)]), abs=1e-15)
+        assert not result.successful and 'read-only' in result.reason, result.reason
         msg = listener.joint_state(4001, ['theta1', 'theta2'], [DEG(90), DEG(90)])
         assert listener.publish_until(msg, lambda: listener.point_for(4001) is not None)
-        assert listener.point_for(4001).header.frame_id == 'other'
-        assert listener.point_for(4001).point.y == pytest.approx(response.end_effector.y)
+        assert listener.point_for(4001).header.frame_id == 'test_frame'
+        assert listener.point_for(4001).point.y == pytest.approx(0.1931, abs=5e-5)
+
+        (result,) = set_parameters(ros, {'frame_id': 'other'}, target=PARAM_NODE)
+        assert result.successful, result.reason
+        msg = listener.joint_state(4002, ['theta1', 'theta2'], [DEG(90), DEG(90)])
+        assert listener.publish_until(msg, lambda: listener.point_for(4002) is not None)
+        assert listener.point_for(4002).header.frame_id == 'other'
         assert proc.stop() == 0, proc.log()
+
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def test_rig_values_are_published_and_a_differing_peer_is_reported(ros):
+    seen = []
+    sub = ros.create_subscription(RigParameters, '/rig/rig_parameters', seen.append, LATCHED)
+    pub = ros.create_publisher(RigParameters, '/rig/rig_parameters', LATCHED)
+    try:
+        with testing.NodeProcess('kinematics_node_rig') as proc:
+            start_node(proc, params={'l2': 0.13, 'l3': 0.13},
+                       args=remaps('kinematics_node_rig', '/rig'))
+
+            def published():
+                return any(m.node == '/kinematics_node_rig' for m in seen)
+            assert testing.spin_until(ros, published, NODE_TIMEOUT), proc.log()
+            mine = next(m for m in seen if m.node == '/kinematics_node_rig')
+            values = dict(zip(mine.names, mine.values))
+            assert set(values) == set(GEOMETRY_NAMES)
+            assert values['l2'] == 0.13 and values['l1'] == 0.08
+            assert values['elbow2'] == -1.0
+            # a peer running with the default geometry: the node reports the difference
+            peer = RigParameters(node='/peer_node', names=list(GEOMETRY_NAMES),
+                                 values=[float(v) for v in
+                                         geometry_from(NODE_SPEC.defaults()).as_dict().values()])
+            pub.publish(peer)
+            assert proc.wait_for_log('rig parameters differ from /peer_node', NODE_TIMEOUT), \
+                proc.log()
+            line = next(x for x in proc.log().splitlines() if 'rig parameters differ' in x)
+            assert 'l2 ' in line and 'l3 ' in line and 'l1 ' not in line, line
+            assert proc.alive(), proc.log()
+            assert proc.stop() == 0, proc.log()
+    finally:
+        ros.destroy_subscription(sub)
+        ros.destroy_publisher(pub)
 
 
 @pytest.mark.parametrize('params, fragment', [
