@@ -7,6 +7,7 @@
   <maintainer email="fivebar@example.com">fivebar developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>fivebar_parameters</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_dynamics</exec_depend>
   <exec_depend>fivebar_controller</exec_depend>
@@ -14,9 +15,13 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
+  <!-- bench/bench_ros_transport.py (the ROS-transport run, used by test_gain_study) -->
   <test_depend>fivebar_testing</test_depend>
-  <test_depend>python3-hypothesis</test_depend>
   <test_depend>fivebar_msgs</test_depend>
+  <test_depend>rclpy</test_depend>
+  <test_depend>geometry_msgs</test_depend>
+  <test_depend>sensor_msgs</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>

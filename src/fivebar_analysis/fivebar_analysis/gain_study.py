@@ -1,8 +1,7 @@
 """
 gain_study: the PID gain sweeps of the thesis' chapter 3, reproduced in simulation.
 
-``ros2 run fivebar_controller gain_study [--out DIR] [--duration S] [--sweep kp|kd|ki|all]
-[--ros]``
+``ros2 run fivebar_analysis gain_study [--out DIR] [--duration S] [--sweep kp|kd|ki|all]``
 
 Every run is a step of the thesis (chapter 3): from the 90°/90° home, (0.0400, 0.1931) m, to
 ``rig.THESIS_STEP_TARGET`` = (0.0400, 0.0731) m, recorded for 20 s at 200 Hz, with the
@@ -24,11 +23,10 @@ printed as a table and written to ``DIR/gain_study.csv``; five figures per sweep
 (``DIR/<sweep>_<quantity>.png``): end-effector position error, motor-angle error, end-effector
 position, motor angles, motor velocities, one line per gain value.
 
-``--ros`` adds one run through the real ROS transport: fake_hardware_node, kinematics_node and
-pid_controller_node as processes (own ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
-via ``fivebar_testing.harness``), the target published on ``/fivebar/target``,
-``/fivebar/controller_state`` recorded for the duration; its metrics are printed next to the
-offline run of the same gains (``DIR/ros_comparison.csv``, ``DIR/ros_vs_offline.png``).
+The same step through the real ROS transport (three node processes), compared with its
+offline run, is a bench: ``src/fivebar_analysis/bench/bench_ros_transport.py`` (it needs the
+test harness, which no package module uses); :func:`plot_comparison` and
+:func:`run_difference` here draw and measure that comparison.
 """
 
 import argparse
@@ -43,10 +41,11 @@ import time
 
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
+from fivebar_parameters.spec import plain
 import numpy as np
 
 from . import metrics
-from .offline import Run, simulate_step
+from .offline import simulate_step
 from fivebar_controller.pid import PidConfig
 
 #: Held gains of the Ki sweep, not printed in the thesis: our choice (N·m/rad, N·m·s/rad).
@@ -217,16 +216,6 @@ def findings(rows):
 
 
 # ---------------------------------------------------------------------------------- output
-def _plain(value):
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value)
-    return value
-
-
 def write_csv(rows, path):
     """Write metric rows to ``path`` (CSV, one row per run, NaN written as ``nan``)."""
     keys = list(CSV_LEAD)
@@ -237,7 +226,7 @@ def write_csv(rows, path):
         writer = csv.DictWriter(stream, fieldnames=keys, extrasaction='ignore')
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: _plain(row.get(k, '')) for k in keys})
+            writer.writerow({k: plain(row.get(k, '')) for k in keys})
     return path
 
 
@@ -343,152 +332,6 @@ def plot_comparison(offline, ros, path, dpi=90):
     return path
 
 
-# ---------------------------------------------------------------------------------- ROS run
-def ros_node_parameters(config, rate_hz=rig.RATE_HZ, plant_overrides=None):
-    """Return the (fake_hardware_node, pid_controller_node) parameters of a ``--ros`` run."""
-    hardware = {'rate_hz': float(rate_hz), 'torque_limit': float(rig.TORQUE_LIMIT)}
-    for key, value in (plant_overrides or {}).items():
-        hardware[f'plant.{key}'] = list(value) if isinstance(value, tuple) else value
-    controller = {'kp': float(config.kp), 'ki': float(config.ki), 'kd': float(config.kd),
-                  'derivative_on': config.derivative_on,
-                  'derivative_filter_tau': float(config.derivative_filter_tau),
-                  'anti_windup': config.anti_windup, 'torque_limit': float(rig.TORQUE_LIMIT)}
-    return hardware, controller
-
-
-def _stamp(msg):
-    """Return a message's header stamp in seconds."""
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-
-
-def _states_to_run(states, config, target, start_angles, desired_angles, rate_hz, label):
-    """Convert recorded ControllerState messages (target already set) into a :class:`Run`."""
-    t = np.array([_stamp(m) for m in states])
-    t = t - t[0]
-
-    def pairs(get):
-        return np.array([get(m) for m in states], dtype=float)
-
-    return Run(label=label, config=config, target=tuple(target),
-               start_angles=tuple(start_angles), desired_angles=tuple(desired_angles),
-               rate_hz=rate_hz, t=t,
-               q=pairs(lambda m: m.measured), qd=pairs(lambda m: m.velocity),
-               desired=pairs(lambda m: m.desired), error=pairs(lambda m: m.error),
-               torque=pairs(lambda m: m.torque), voltage=pairs(lambda m: m.voltage),
-               saturated=np.array([list(m.saturated) for m in states], dtype=bool),
-               end_effector=pairs(lambda m: (m.end_effector.x, m.end_effector.y)),
-               cartesian_error=pairs(lambda m: (m.cartesian_error.x, m.cartesian_error.y)),
-               source='ros')
-
-
-def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
-            rate_hz=rig.RATE_HZ, plant_overrides=None, log=print, timeout=60.0):
-    """
-    Run one step through the ROS transport and return it as a :class:`Run` (source 'ros').
-
-    Starts fake_hardware_node, kinematics_node and pid_controller_node (installed executables)
-    in a ROS domain of their own (LOCALHOST discovery), publishes ``target`` on
-    ``/fivebar/target`` as ``ros2 topic pub`` would until the controller shows it, and records
-    ``/fivebar/controller_state`` for ``duration`` seconds of stamps from the first state with
-    the target. Every process is stopped on the way out. Raises RuntimeError with the node logs
-    when the graph does not come up or the target is not taken.
-    """
-    from fivebar_testing import harness as testing
-    from fivebar_kinematics.kinematics import FiveBarKinematics
-    from fivebar_msgs.msg import ControllerState
-    from geometry_msgs.msg import PointStamped
-    import rclpy
-    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-    from sensor_msgs.msg import JointState
-
-    domain = testing.setup_test_domain()
-    env = testing.ros_env(domain)
-    hw_params, pid_params = ros_node_parameters(config, rate_hz, plant_overrides)
-    procs = [testing.NodeProcess(), testing.NodeProcess(), testing.NodeProcess()]
-    states = []
-    joint_stamps = []
-    node = None
-    rclpy.init()
-    try:
-        procs[0].start('fivebar_daq', 'fake_hardware_node', params=hw_params, env=env)
-        procs[1].start('fivebar_kinematics', 'kinematics_node', env=env)
-        procs[2].start('fivebar_controller', 'pid_controller_node', params=pid_params, env=env)
-        node = rclpy.create_node('gain_study_ros_run')
-        node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
-                                 QoSProfile(depth=1000))
-        node.create_subscription(JointState, '/joint_states',
-                                 lambda m: joint_stamps.append(_stamp(m)),
-                                 QoSProfile(depth=1000))
-        pub = node.create_publisher(PointStamped, '/fivebar/target', QoSProfile(
-            depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-            durability=QoSDurabilityPolicy.VOLATILE))
-
-        def logs():
-            return '\n'.join(f'--- {p.name}\n{p.log()[-3000:]}' for p in procs)
-
-        def spin(seconds):
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                rclpy.spin_once(node, timeout_sec=0.01)
-
-        if not testing.spin_until(node, lambda: len(states) > 20, timeout, interval=0.01):
-            raise RuntimeError(f'the graph did not come up in {timeout:g} s\n{logs()}')
-        log(f'ROS graph up (domain {domain}): {len(states)} controller states so far')
-
-        def first_with_target():
-            for i, m in enumerate(states):
-                if abs(m.target.x - target[0]) < 1e-9 and abs(m.target.y - target[1]) < 1e-9:
-                    return i
-            return None
-
-        msg = PointStamped()
-        msg.header.frame_id = 'fivebar_base'
-        msg.point.x, msg.point.y = float(target[0]), float(target[1])
-        deadline = time.monotonic() + 15.0
-        while first_with_target() is None and time.monotonic() < deadline:
-            pub.publish(msg)
-            spin(0.5)
-        start = first_with_target()
-        if start is None:
-            raise RuntimeError(f'the controller never took the target\n{logs()}')
-        s0 = states[start].header.stamp
-
-        def recorded():
-            last = states[-1].header.stamp
-            return (last.sec - s0.sec) + 1e-9 * (last.nanosec - s0.nanosec) >= duration
-
-        log(f'target taken; recording {duration:g} s of /fivebar/controller_state')
-        if not testing.spin_until(node, recorded, duration * 3.0 + 10.0, interval=0.01):
-            raise RuntimeError(f'recording did not reach {duration:g} s\n{logs()}')
-        for proc in procs:
-            if not proc.alive():
-                raise RuntimeError(f'{proc.name} died during the run\n{logs()}')
-        pre = states[start - 1] if start > 0 else states[start]
-        recorded_states = list(states[start:])
-    finally:
-        for proc in reversed(procs):
-            proc.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    kin = FiveBarKinematics()
-    start_angles = tuple(pre.measured)
-    desired_angles = tuple(kin.inverse(target))
-    run = _states_to_run(recorded_states, config, target, start_angles, desired_angles, rate_hz,
-                         'ROS transport')
-    keep = run.t <= duration + 1e-9
-    for name in ('t', 'q', 'qd', 'desired', 'error', 'torque', 'voltage', 'saturated',
-                 'end_effector', 'cartesian_error'):
-        setattr(run, name, getattr(run, name)[keep])
-    gaps = np.diff(run.t)
-    js = np.array(joint_stamps) - _stamp(recorded_states[0])
-    run.notes = {'joint_states': int(np.sum((js >= 0) & (js <= duration + 1e-9))),
-                 'messages': int(keep.sum()),
-                 'max_gap_s': float(gaps.max()) if gaps.size else math.nan,
-                 'expected_messages': int(round(duration * rate_hz)) + 1}
-    return run
-
-
 def run_difference(a, b):
     """Return max |end effector of ``b`` − that of ``a`` (interpolated at b's times)| (m)."""
     keep = (b.t >= a.t[0]) & (b.t <= a.t[-1])
@@ -499,7 +342,7 @@ def run_difference(a, b):
 
 
 # ---------------------------------------------------------------------------------- CLI
-def _parse_plant(items):
+def parse_plant(items):
     """Parse ``NAME=VALUE`` items (VALUE as JSON: 0.001 or [0.001, 0.001]) into a dict."""
     out = {}
     for item in items or ():
@@ -524,14 +367,8 @@ def build_parser():
                         help='output directory for the CSV and the PNGs (default ./gain_study)')
     parser.add_argument('--duration', type=float, default=rig.RUN_DURATION,
                         help='recorded span after the step (s, default 20)')
-    parser.add_argument('--sweep', choices=('kp', 'kd', 'ki', 'all', 'none'), default='all',
-                        help="which sweep to run (default all; 'none' with --ros: only the "
-                             'ROS comparison)')
-    parser.add_argument('--ros', action='store_true',
-                        help='also run one step through the ROS transport and compare')
-    parser.add_argument('--ros-gains', type=float, nargs=3, metavar=('KP', 'KI', 'KD'),
-                        default=(rig.THESIS_KP, rig.THESIS_KI, rig.THESIS_KD),
-                        help='gains of the --ros run (default the thesis: 0.06 0.04 0.01)')
+    parser.add_argument('--sweep', choices=('kp', 'kd', 'ki', 'all'), default='all',
+                        help='which sweep to run (default all)')
     parser.add_argument('--rate', type=float, default=rig.RATE_HZ,
                         help='loop rate (Hz, default 200)')
     parser.add_argument('--jobs', type=int, default=1, help='simulate in N processes')
@@ -579,19 +416,19 @@ def _run_sweeps(names, args, plant):
 
 
 def main(argv=None):
-    """Entry point of ``ros2 run fivebar_controller gain_study``; returns the exit code."""
+    """Entry point of ``ros2 run fivebar_analysis gain_study``; returns the exit code."""
     args = build_parser().parse_args(argv)
     if not (math.isfinite(args.duration) and args.duration > 0):
         print('gain_study: --duration must be a positive number of seconds', file=sys.stderr)
         return 2
     try:
-        overrides = _parse_plant(args.plant)
+        overrides = parse_plant(args.plant)
         plant = PlantParams(**overrides) if overrides else None
     except (TypeError, ValueError) as exc:
         print(f'gain_study: bad --plant: {exc}', file=sys.stderr)
         return 2
     os.makedirs(args.out, exist_ok=True)
-    names = {'all': list(SWEEPS), 'none': []}.get(args.sweep, [args.sweep])
+    names = list(SWEEPS) if args.sweep == 'all' else [args.sweep]
     print("Thesis' PID gain study (chapter 3), simulated: step (0.0400, 0.1931) → "
           f'({rig.THESIS_STEP_TARGET[0]:.4f}, {rig.THESIS_STEP_TARGET[1]:.4f}) m, '
           f'{args.duration:g} s at {args.rate:g} Hz, thesis law (derivative of the error, '
@@ -605,37 +442,7 @@ def main(argv=None):
         print(f'  {s.gain.capitalize()} sweep (sec. {s.section}): {s.gain} ∈ '
               f'{{{", ".join(f"{v:g}" for v in s.values)}}}, held {s.held_text()} '
               f'({s.held_source})')
-    if names:
-        _run_sweeps(names, args, plant)
-    elif not args.ros:
-        print('nothing to do: --sweep none without --ros')
-    if args.ros:
-        config = PidConfig.thesis().replace(kp=args.ros_gains[0], ki=args.ros_gains[1],
-                                            kd=args.ros_gains[2])
-        print(f'\nROS-transport run: Kp = {config.kp:g}, Ki = {config.ki:g}, '
-              f'Kd = {config.kd:g} (fake_hardware_node + kinematics_node + '
-              'pid_controller_node)')
-        try:
-            ros = ros_run(config, duration=args.duration, rate_hz=args.rate,
-                          plant_overrides=overrides)
-        except (RuntimeError, FileNotFoundError) as exc:
-            print(f'gain_study: the ROS run failed: {exc}', file=sys.stderr)
-            return 1
-        offline = simulate_step(config, duration=args.duration, rate_hz=args.rate,
-                                plant_params=plant, label='offline')
-        pair = [{'sweep': 'ros_check', **offline.summary()},
-                {'sweep': 'ros_check', **ros.summary()}]
-        print(format_rows(pair))
-        print(f'ROS run: {ros.notes["joint_states"]} joint states and '
-              f'{ros.notes["messages"]} controller states received of '
-              f'{ros.notes["expected_messages"]} expected, largest stamp gap '
-              f'{1e3 * ros.notes["max_gap_s"]:.1f} ms')
-        print(f'largest end-effector difference over the run: '
-              f'{1e3 * run_difference(offline, ros):.3f} mm')
-        write_csv(pair, os.path.join(args.out, 'ros_comparison.csv'))
-        if not args.no_figures:
-            path = os.path.join(args.out, 'ros_vs_offline.png')
-            print(f'wrote {plot_comparison(offline, ros, path, dpi=args.dpi)}')
+    _run_sweeps(names, args, plant)
     return 0
 
 

@@ -15,8 +15,8 @@ Timing (``command_delay``):
   state; the controller answers it; the DAQ writes that answer in its *next* cycle, so the
   torque computed from the sample at ``t_k`` drives the plant over ``[t_(k+1), t_(k+2)]``.
   This is the same timing as ``fake_hardware_node`` + ``pid_controller_node`` whenever the
-  controller answers within one period, which is why the ``--ros`` run of the gain study agrees
-  with this simulation.
+  controller answers within one period, which is why the ROS-transport run
+  (``bench/bench_ros_transport.py``) agrees with this simulation.
 * ``0``: the thesis' own script (App. C), which reads, computes and writes in one loop pass:
   the torque computed from ``t_k`` drives the plant over ``[t_k, t_(k+1)]``.
 
@@ -25,8 +25,8 @@ finite difference, cutoff ``velocity_cutoff_hz``); the thesis' law (derivative o
 does not use it, it is recorded as the thesis' velocity plots are.
 
 Time base of a :class:`Run`: ``t = 0`` is the first sample the controller answered with the
-target set (the plant at rest at the home posture until then), as in the ``--ros`` run where
-``t = 0`` is the first ``controller_state`` showing the target.
+target set (the plant at rest at the home posture until then), as in the ROS-transport run
+where ``t = 0`` is the first ``controller_state`` showing the target.
 """
 
 from dataclasses import dataclass, field
@@ -181,7 +181,7 @@ def simulate_step(pid_config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DU
     ``torque_limit`` (N·m) is the controller's output limit and ``daq_torque_limit`` the DAQ
     loop's; both default to the thesis' single clamp ±9.5 V / 91.35 = 0.104 N·m (the
     ``fake_hardware_node`` default of 0.1 N·m is a margin the thesis did not have; the gain
-    study's ``--ros`` run sets the node to the same value). ``command_delay`` is 1 (the ROS
+    study's ROS-transport bench sets the node to the same value). ``command_delay`` is 1 (the ROS
     graph) or 0 (the thesis' script), see the module docstring. ``io_delay`` (periods),
     ``position_noise`` (rad) and ``quantize`` are passed to the simulated hardware.
 

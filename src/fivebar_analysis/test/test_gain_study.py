@@ -4,11 +4,12 @@ Tests of the gain study: the thesis' qualitative findings (chapter 3) on the off
 The runs are the study's own (``gain_study.SWEEPS``), full 20 s steps on the plant's default
 parameters, so the assertions are about the same numbers the CLI prints. One test runs the CLI
 for a short duration and checks what it writes; one runs the step through the ROS transport
-and compares it with the offline run.
+(``bench/bench_ros_transport.py``, on the test harness) and compares it with the offline run.
 """
 
 import csv
 from concurrent.futures import ProcessPoolExecutor
+import importlib.util
 import math
 import os
 
@@ -23,6 +24,16 @@ import pytest
 NEEDED = (('kp', 0.01), ('kp', 0.1), ('kd', 0.0), ('kd', 0.005), ('kd', 0.016),
           ('ki', 0.0), ('ki', 0.01))
 PNG_MAX_BYTES = 150 * 1024
+BENCH = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'bench',
+                     'bench_ros_transport.py')
+
+
+def _bench():
+    """Import the ROS-transport bench (a script beside the package, not a package module)."""
+    spec = importlib.util.spec_from_file_location('bench_ros_transport', BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _one(item):
@@ -166,7 +177,7 @@ def test_cli_plant_override_reaches_the_plant(tmp_path):
 def test_ros_transport_run_agrees_with_the_offline_run():
     config = PidConfig.thesis()
     duration = 3.0
-    ros = gain_study.ros_run(config, duration=duration, log=lambda text: None)
+    ros = _bench().ros_run(config, duration=duration, log=lambda text: None)
     offline = simulate_step(config, duration=duration)
     a, b = offline.summary(), ros.summary()
     detail = f'offline {a}\nros {b}\nnotes {ros.notes}'

@@ -7,7 +7,7 @@ import pytest
 
 from fivebar_analysis import metrics
 from fivebar_analysis.metrics import (cartesian_step_metrics, format_table, loop_timing,
-                                        saturation_time, step_metrics, step_response_summary)
+                                      saturation_time, step_metrics, step_response_summary)
 
 RATE = 1000.0
 
