@@ -37,6 +37,8 @@ import tempfile
 import time
 import warnings
 
+from fivebar_parameters.spec import plain
+
 DOMAIN_ID_MIN = 10
 DOMAIN_ID_MAX = 100
 LOCK_PATTERN = '/tmp/fivebar-ros-domain-{}.lock'
@@ -157,23 +159,19 @@ def wait_for(predicate, timeout, interval=0.05):
         time.sleep(min(interval, remaining))
 
 
-def _plain(value):
-    """Convert numpy scalars/arrays (anything with tolist) and tuples to YAML-safe values."""
-    if hasattr(value, 'tolist'):
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return [_plain(item) for item in value]
-    if isinstance(value, dict):
-        return {key: _plain(item) for key, item in value.items()}
-    return value
-
-
 def write_params_file(params, path):
-    """Write ``params`` as a ROS 2 parameter file for every node (``/**: ros__parameters:``)."""
+    """
+    Write ``params`` as a ROS 2 parameter file for every node (``/**: ros__parameters:``).
+
+    Values may be numpy scalars or arrays and tuples (written as plain numbers and lists).
+    """
     import yaml
+    values = {}
+    for name, value in dict(params).items():
+        value = plain(value)
+        values[name] = [plain(item) for item in value] if isinstance(value, list) else value
     with open(path, 'w', encoding='utf-8') as stream:
-        yaml.safe_dump({'/**': {'ros__parameters': _plain(dict(params))}}, stream,
-                       default_flow_style=False)
+        yaml.safe_dump({'/**': {'ros__parameters': values}}, stream, default_flow_style=False)
     return path
 
 
