@@ -1,30 +1,26 @@
-# Parameters of daq_node (the thesis rig through NI-DAQmx). Every value here is the default;
-# edit a copy and pass it with:  ros2 run fivebar_daq daq_node --ros-args --params-file FILE
-# Everything except diagnostics_period is read on configure (cleanup + configure to change it).
-# The same keys work for fake_hardware_node (see fake_hardware.yaml).
+# Parameters of daq_node (the thesis rig through NI-DAQmx): the defaults, generated from
+# fivebar_daq.params.DAQ_NODE_SPEC (a test checks it). Edit a copy and pass it with
+#   ros2 run fivebar_daq daq_node --ros-args --params-file <rig.yaml> --params-file <copy>
+# The shared rig values (geometry, volts_per_nm, voltage_limit, torque_limit) are not here: they
+# come from fivebar_kinematics/config/rig.yaml, which every node loads first (pass it too).
+# Everything but diagnostics_period and torque_limit is read on configure (deactivate, clean up,
+# change, configure).
 /**:
   ros__parameters:
-    autostart: true
-    events_executor: false          # true: rclpy's experimental C++ EventsExecutor (opt-in)
-    # I/O loop
-    rate_hz: 200.0                  # Hz; holds at 1000 too (see bench/bench_joint_states.py)
-    command_timeout: 0.05           # s; watchdog: no valid effort command for this long -> 0 V
-    torque_limit: 0.1               # N·m; must be <= voltage_limit / volts_per_nm (0.104)
-    velocity_filter_cutoff_hz: 20.0 # Hz; first-order low-pass on the finite-difference velocity
-    diagnostics_period: 1.0         # s; /diagnostics
-    realtime_priority: 50           # SCHED_FIFO priority of the I/O thread, 0: normal scheduling;
-                                    # without CAP_SYS_NICE / rtprio it falls back with a warning
-    # Amplifiers and enable (Dev1): volts = volts_per_nm * torque, clamped to +-voltage_limit
-    ao_device: Dev1
-    ao_channels: [ao0, ao1]         # motor 1 (theta1), motor 2 (theta2)
-    enable_line: port0/line0        # amplifier enable, Dev1/port0/line0
-    volts_per_nm: 91.35             # V per N·m
-    voltage_limit: 9.5              # V
-    # Encoders (Dev2): angular, X4, degrees, counting from initial_angle_deg
-    encoder_device: Dev2
-    encoder_counters: [ctr0, ctr1]  # theta1, theta2
-    encoder_terminals: [PFI0, PFI1, PFI2, PFI3]  # A1, B1, A2, B2
-    pulses_per_rev: 9750
-    initial_angle_deg: 90.0         # the device is placed by hand at 90°/90° before a run
-    encoder_signs: [1, 1]           # -1 reverses a counter about the initial angle
-    daq_timeout: 1.0                # s; timeout of every DAQmx read/write
+    autostart: true  # walk the node to active at start-up (configure, activate); the process exits 1 if that fails (read at start only)
+    events_executor: false  # spin rclpy's experimental C++ EventsExecutor instead of the SingleThreadedExecutor (opt-in) (read at start only)
+    rate_hz: 200.0  # I/O loop rate (read on configure) [Hz] range [1, 5000]
+    command_timeout: 0.05  # watchdog: the output goes to 0 V when no valid effort command arrived for this long (read on configure) [s] range [0.001, 1]
+    velocity_filter_cutoff_hz: 20.0  # cutoff of the first-order low-pass on the finite-difference velocity (read on configure) [Hz] range [0.1, 1000]
+    diagnostics_period: 1.0  # period of /diagnostics (changeable at runtime) [s] range [0.05, 60]
+    realtime_priority: 50  # SCHED_FIFO priority of the I/O thread (as ros2_control; falls back with a warning without CAP_SYS_NICE / rtprio); 0: normal scheduling (read on configure) range [0, 99]
+    ao_device: Dev1  # DAQ device of the analog outputs and the enable line (read on configure)
+    ao_channels: [ao0, ao1]  # analog outputs of motor 1 (theta1) and motor 2 (theta2), without the device (read on configure)
+    enable_line: port0/line0  # digital line of the amplifier enable, without the device (read on configure)
+    encoder_device: Dev2  # DAQ device of the encoder counters (read on configure)
+    encoder_counters: [ctr0, ctr1]  # counters of theta1 and theta2, without the device (read on configure)
+    encoder_terminals: [PFI0, PFI1, PFI2, PFI3]  # encoder inputs A1, B1, A2, B2, without the device (read on configure)
+    pulses_per_rev: 9750  # encoder pulses per revolution (X4 decoding: 4 counts per pulse) (read on configure) range [1, 1e+07]
+    initial_angle_deg: 90.0  # what the encoder counters read at start (the device is placed there by hand) (read on configure) [deg] range [-360, 360]
+    encoder_signs: [1, 1]  # counting direction per encoder: -1 reverses it about initial_angle_deg (read on configure) range [-1, 1]
+    daq_timeout: 1.0  # timeout of every DAQmx read and write (a hung call holds the last output at most this long before the fault stop) (read on configure) [s] range [0.001, 2]

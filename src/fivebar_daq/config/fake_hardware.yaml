@@ -1,29 +1,47 @@
-# Parameters of fake_hardware_node (the simulated rig). It takes every key of daq.yaml (the
-# channel names are accepted and unused; volts_per_nm, voltage_limit, pulses_per_rev and
-# initial_angle_deg shape the simulated amplifier and encoders) plus the ones below.
-# Run:  ros2 run fivebar_daq fake_hardware_node --ros-args --params-file FILE
+# Parameters of fake_hardware_node (the simulated rig): the defaults, generated from
+# fivebar_daq.params.FAKE_HARDWARE_SPEC (a test checks it). Edit a copy and pass it with
+#   ros2 run fivebar_daq fake_hardware_node --ros-args --params-file <rig.yaml> --params-file <copy>
+# plant.*: the plant model (fivebar_dynamics.params.PLANT_SPEC; the reasoning behind the
+# defaults is in the fivebar_daq README), e.g. plant.gravity_direction: [0.0, -1.0] stands the
+# rig up.
+# The shared rig values (geometry, volts_per_nm, voltage_limit, torque_limit) are not here: they
+# come from fivebar_kinematics/config/rig.yaml, which every node loads first (pass it too).
+# Everything but diagnostics_period and torque_limit is read on configure (deactivate, clean up,
+# change, configure).
 /**:
   ros__parameters:
-    autostart: true
-    events_executor: false          # true: rclpy's experimental C++ EventsExecutor (opt-in)
-    rate_hz: 200.0                  # Hz; the plant advances one period per encoder read
-    command_timeout: 0.05           # s
-    torque_limit: 0.1               # N·m
-    velocity_filter_cutoff_hz: 20.0 # Hz
-    diagnostics_period: 1.0         # s
-    realtime_priority: 50           # SCHED_FIFO for the I/O thread (0: normal scheduling)
-    volts_per_nm: 91.35             # V per N·m (simulated amplifier)
-    voltage_limit: 9.5              # V
-    pulses_per_rev: 9750            # encoder quantisation: 4 x 9750 counts/rev
-    initial_angle_deg: 90.0         # start (and encoder zero) at 90°/90°
-    # Simulated device
-    seed: 0                         # seeds encoder and plant noise; same seed, same run
-    noise: 0.0                      # rad; std of Gaussian noise on each encoder reading
-    io_delay: 0                     # I/O periods from a voltage write to the amplifier output
-    sim_clock: realtime             # realtime (plant follows the wall clock) | lockstep
-    quantize: true                  # whole encoder counts (2π / 39000 rad), like the rig
-    # initial_angles: [1.5708, 1.5708]  # rad; where the mechanism really is (default 90°/90°)
-    # Plant (fivebar_daq.plant.PlantParams): the defaults and their reasoning are in the
-    # package README; override any of them as plant.<name>, for example
-    # plant.gravity_direction: [0.0, -1.0]   # the rig standing vertically
-    # plant.viscous_friction: [0.0005, 0.0005]
+    autostart: true  # walk the node to active at start-up (configure, activate); the process exits 1 if that fails (read at start only)
+    events_executor: false  # spin rclpy's experimental C++ EventsExecutor instead of the SingleThreadedExecutor (opt-in) (read at start only)
+    rate_hz: 200.0  # I/O loop rate (read on configure) [Hz] range [1, 5000]
+    command_timeout: 0.05  # watchdog: the output goes to 0 V when no valid effort command arrived for this long (read on configure) [s] range [0.001, 1]
+    velocity_filter_cutoff_hz: 20.0  # cutoff of the first-order low-pass on the finite-difference velocity (read on configure) [Hz] range [0.1, 1000]
+    diagnostics_period: 1.0  # period of /diagnostics (changeable at runtime) [s] range [0.05, 60]
+    realtime_priority: 50  # SCHED_FIFO priority of the I/O thread (as ros2_control; falls back with a warning without CAP_SYS_NICE / rtprio); 0: normal scheduling (read on configure) range [0, 99]
+    pulses_per_rev: 9750  # encoder pulses per revolution (X4 decoding: 4 counts per pulse) (read on configure) range [1, 1e+07]
+    initial_angle_deg: 90.0  # what the encoder counters read at start (the device is placed there by hand) (read on configure) [deg] range [-360, 360]
+    seed: 0  # seeds the encoder noise and the plant torque noise: same seed, same run (read on configure) range [0, 2.14748e+09]
+    noise: 0.0  # standard deviation of Gaussian noise on each encoder reading (read on configure) [rad] range [0, 0.1]
+    io_delay: 0  # I/O periods from a voltage write to the amplifier output (read on configure) range [0, 100]
+    sim_clock: realtime  # realtime: the plant advances by the elapsed wall time at each read, as the rig does when a cycle is late; lockstep: one period per read (deterministic, for studies) (read on configure) one of realtime, lockstep
+    quantize: true  # report whole encoder counts (2π / (4 pulses_per_rev) rad), like the rig (read on configure)
+    initial_angles: [1.5707963267948966, 1.5707963267948966]  # where the mechanism really is at configure (theta1, theta2); the counters read initial_angle_deg there (read on configure) [rad] range [-6.28319, 6.28319]
+    plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) (read on configure) [kg] range [0.0001, 5]
+    plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) (read on configure) [m] range [0, 1]
+    plant.link_inertia: [1.4e-05, 9.6e-06, 9.6e-06, 1.4e-05]  # link inertia about the centre of mass (links 1..4) (read on configure) [kg·m²] range [0, 0.1]
+    plant.rotor_inertia: [5.0e-06, 5.0e-06]  # rotor and hub inertia (direct drive) (theta1, theta2) (read on configure) [kg·m²] range [0, 0.01]
+    plant.end_effector_mass: 0.005  # point mass at the end-effector (handle) (read on configure) [kg] range [0, 5]
+    plant.viscous_friction: [0.0008, 0.0008]  # viscous friction (theta1, theta2) (read on configure) [N·m·s/rad] range [0, 1]
+    plant.coulomb_friction: [0.0015, 0.0015]  # kinetic Coulomb friction (theta1, theta2) (read on configure) [N·m] range [0, 1]
+    plant.static_friction: [0.0017, 0.0017]  # breakaway friction, >= coulomb_friction (theta1, theta2) (read on configure) [N·m] range [0, 1]
+    plant.stick_velocity: 0.001  # Karnopp stick band (read on configure) [rad/s] range [0, 1]
+    plant.gravity_direction: [0.0, 0.0]  # in-plane direction of gravity, [0, 0]: none (flat rig); [0, -1]: standing up (read on configure) range [-1000, 1000]
+    plant.gravity: 9.81  # magnitude of gravity (read on configure) [m/s²] range [0, 30]
+    plant.stop_stiffness: 50.0  # joint-limit stop stiffness (read on configure) [N·m/rad] range [0, 10000]
+    plant.stop_damping: 0.1  # joint-limit stop damping (read on configure) [N·m·s/rad] range [0, 100]
+    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this (read on configure) [m] range [0, 0.1]
+    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this (read on configure) [m] range [0, 0.1]
+    plant.elbow_stop_stiffness: 3000.0  # elbow guard stiffness (read on configure) [N/m] range [0, 1e+06]
+    plant.elbow_stop_damping: 8.0  # elbow guard damping (read on configure) [N·s/m] range [0, 1000]
+    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios (read on configure) range [0.0001, 0.99]
+    plant.substep_hz: 4000.0  # fixed physics rate (read on configure) [Hz] range [2000, 100000]
+    plant.torque_noise: 0.0  # std of a Gaussian disturbance torque per joint and substep (read on configure) [N·m] range [0, 1]

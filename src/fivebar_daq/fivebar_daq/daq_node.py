@@ -18,11 +18,20 @@ Lifecycle (like a ros2_control hardware component):
   enable low, close; the node ends up unconfigured.
 
 Executor: rclpy's SingleThreadedExecutor by default. ``events_executor: true`` selects the
-experimental C++ EventsExecutor, which measured cheaper at 1 kHz of commands in our bench (43 %
-vs 96 % of a core) but is experimental in Jazzy and was seen elsewhere on this machine to spin
-a core and to ignore SIGTERM, so it is opt-in. Faults
-flagged by the I/O thread are picked up by a 50 Hz timer in the executor thread, which takes the
-lifecycle error transition (the outputs are already at 0 V by then).
+experimental C++ EventsExecutor, cheaper at 1 kHz of commands (figures in the package README's
+benchmark table) but experimental in Jazzy and seen elsewhere to spin a core and to ignore
+SIGTERM, so it is opt-in. Faults flagged by the I/O thread are picked up by a 50 Hz timer in the
+executor thread, which takes the lifecycle error transition (the outputs are already at 0 V by
+then).
+
+Parameters: the shared rig spec (``fivebar_kinematics.params.RIG_SPEC``: geometry,
+``volts_per_nm``, ``voltage_limit``, ``torque_limit``; ``fivebar_kinematics/config/rig.yaml``)
+plus the node's own (``fivebar_daq.params``: DAQ_NODE_SPEC or FAKE_HARDWARE_SPEC), declared
+statically typed with their ranges (``ros2 param describe`` shows them). A bad start value
+ends the process with one line and status 1. At runtime a change is validated as a whole and
+refused with the reason; everything but ``diagnostics_period`` and ``torque_limit`` is read on
+configure, so it is refused while the node is configured. The node publishes its rig values on
+``fivebar/rig_parameters`` and reports a node that runs with others (error log, /diagnostics).
 
 ``autostart`` (default true) walks the node to active at start-up. If that fails the process
 exits with status 1 after the one-line error: ``daq_node`` on a machine without the driver says
@@ -66,11 +75,14 @@ from typing import Callable, Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from fivebar_daq.command import CommandError
 from fivebar_daq.hardware import DaqConfig, HardwareError, NidaqmxHardware
-from fivebar_daq.io_loop import (DEFAULT_COMMAND_TIMEOUT, DEFAULT_TORQUE_LIMIT,
-                                 DEFAULT_VELOCITY_CUTOFF_HZ, IoCore, IoThread, Sample)
+from fivebar_daq.io_loop import IoCore, IoThread, Sample
+from fivebar_daq.params import DAQ_NODE_SPEC, FAKE_HARDWARE_SPEC
 from fivebar_kinematics import rig
+from fivebar_kinematics.checks import one_line
+from fivebar_kinematics.params import RIG_SPEC
+from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.spec import ParameterError, Spec
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -86,119 +98,67 @@ OUTPUTS_SAFE = 'outputs safe: 0 V, enable low'
 #: How often the executor thread looks for a fault flagged by the I/O thread (s).
 FAULT_POLL_PERIOD = 0.02
 
-#: Parameters of the loop, common to both backends: name -> (default, description).
-LOOP_PARAMETERS = {
-    'rate_hz': (float(rig.RATE_HZ), 'I/O loop rate (Hz)'),
-    'command_timeout': (DEFAULT_COMMAND_TIMEOUT,
-                        'watchdog: largest age of the last valid command (s)'),
-    'torque_limit': (DEFAULT_TORQUE_LIMIT,
-                     'largest |torque| applied (N·m); must be <= voltage_limit / volts_per_nm'),
-    'velocity_filter_cutoff_hz': (DEFAULT_VELOCITY_CUTOFF_HZ,
-                                  'cutoff of the low-pass on the finite-difference velocity (Hz)'),
-    'diagnostics_period': (1.0, 'period of /diagnostics (s)'),
-    'realtime_priority': (50, 'SCHED_FIFO priority 1..99 of the I/O thread (as ros2_control); '
-                              '0: normal scheduling'),
-}
+#: Parameters the node applies at runtime; every other one is read on configure (or at start).
+RUNTIME_PARAMETERS = ('diagnostics_period', 'torque_limit')
 
-#: DaqConfig fields as ROS parameters (both backends declare them: the simulated device uses the
-#: amplifier gain, clamp, encoder resolution and initial angle). ``daq_timeout`` is
-#: DaqConfig.timeout.
-DAQ_PARAMETER_NAMES = {name: name for name in DaqConfig.field_names() if name != 'timeout'}
-DAQ_PARAMETER_NAMES['daq_timeout'] = 'timeout'
 
-_NUMBER = (int, float)
+#: Errors whose message says everything (no type name in front of it in a log line).
+_PLAIN = (HardwareError, ValueError)
 
 
 # --------------------------------------------------------------------------- backends
 
 class Backend:
     """
-    What distinguishes daq_node from fake_hardware_node: extra parameters and the device.
+    What distinguishes daq_node from fake_hardware_node: the node's own spec and the device.
 
-    ``parameters`` maps a ROS parameter name to its default; ``create(values, rate_hz)`` builds
-    an unconfigured `HardwareInterface` from the values of every declared parameter (raise
-    ValueError on a bad value). ``simulated`` backends also get /fivebar/external_force.
+    ``spec`` is the node-specific parameter spec (the node declares ``RIG_SPEC + spec``);
+    ``create(values)`` builds an unconfigured `HardwareInterface` from the validated values of
+    every declared parameter (raise ValueError or HardwareError on failure). ``simulated``
+    backends also get /fivebar/external_force.
     """
 
-    def __init__(self, kind: str, node_name: str, parameters: dict,
-                 create: Callable[[dict, float], object], simulated: bool):
+    def __init__(self, kind: str, node_name: str, spec: Spec,
+                 create: Callable[[dict], object], simulated: bool):
         """Describe a backend."""
         self.kind = kind
         self.node_name = node_name
-        self.parameters = parameters
+        self.spec = spec
         self.create = create
         self.simulated = simulated
 
 
-def _daq_config(values: dict) -> DaqConfig:
-    """Build the DaqConfig from the ROS parameter values."""
-    return DaqConfig.from_dict({field: values[name]
-                                for name, field in DAQ_PARAMETER_NAMES.items()})
-
-
-def _create_nidaqmx(values: dict, rate_hz: float):
-    return NidaqmxHardware(_daq_config(values))
+def _create_nidaqmx(values: dict):
+    return NidaqmxHardware(DaqConfig.from_parameters(values))
 
 
 def nidaqmx_backend() -> Backend:
     """Return the backend of ``daq_node``: the thesis rig through NI-DAQmx."""
-    return Backend('nidaqmx', 'daq_node', {}, _create_nidaqmx, simulated=False)
+    return Backend('nidaqmx', 'daq_node', DAQ_NODE_SPEC, _create_nidaqmx, simulated=False)
 
 
-#: Parameters of the simulated device only (SimulatedHardwareConfig), beside the plant.* ones.
-_SIM_PARAMETERS = {
-    'seed': 0,                           # seeds the encoder noise and the plant torque noise
-    'noise': 0.0,                        # rad, std of Gaussian noise on each encoder reading
-    'io_delay': 0,                       # I/O periods from a voltage write to the amplifier
-    'quantize': True,                    # report whole encoder counts, like the rig
-    'initial_angles': list(rig.HOME_ANGLES),  # rad, where the mechanism really starts
-    'sim_clock': 'realtime',             # realtime: the plant moves with the wall clock, as
-                                         # the rig does when a cycle is late; lockstep: one
-                                         # period per read (deterministic, for studies)
-}
-
-
-def _plant_parameter_defaults() -> dict:
-    from fivebar_dynamics.plant import PlantParams
-    return {f'plant.{name}': value for name, value in PlantParams().to_dict().items()}
-
-
-def _create_simulated(values: dict, rate_hz: float):
+def _create_simulated(values: dict):
     from fivebar_daq.sim_hardware import SimulatedHardware, SimulatedHardwareConfig
-    config = _daq_config(values)
-    flat = {name[len('plant.'):]: value for name, value in values.items()
-            if name.startswith('plant.')}
-    flat.update(rate_hz=rate_hz, io_delay=values['io_delay'], position_noise=values['noise'],
-                seed=values['seed'], quantize=values['quantize'],
-                initial_angles=values['initial_angles'], clock=values['sim_clock'],
-                initial_angle_deg=config.initial_angle_deg,
-                counts_per_rev=config.pulses_per_rev * rig.COUNTS_PER_REV // rig.PULSES_PER_REV,
-                volts_per_nm=config.volts_per_nm, voltage_limit=config.voltage_limit)
-    return SimulatedHardware(SimulatedHardwareConfig.from_dict(flat))
+    return SimulatedHardware(SimulatedHardwareConfig.from_parameters(values))
 
 
 def simulated_backend() -> Backend:
     """Return the backend of ``fake_hardware_node``: the simulated five-bar."""
-    parameters = dict(_SIM_PARAMETERS)
-    parameters.update(_plant_parameter_defaults())
-    return Backend('simulated', 'fake_hardware_node', parameters, _create_simulated,
+    return Backend('simulated', 'fake_hardware_node', FAKE_HARDWARE_SPEC, _create_simulated,
                    simulated=True)
 
 
 # --------------------------------------------------------------------------- the node
 
-def _one_line(exc: BaseException) -> str:
-    text = ' '.join(str(exc).split())
-    if isinstance(exc, (HardwareError, ValueError)) and text:
-        return text
-    return f'{type(exc).__name__}: {text}' if text else type(exc).__name__
-
-
 class HardwareNode(LifecycleNode):
     """The lifecycle DAQ node; the backend decides whether it drives the rig or the simulator."""
 
     def __init__(self, backend: Backend, node_name: Optional[str] = None, **kwargs):
-        """Declare parameters, topics and services; the hardware is created on configure."""
+        """
+        Declare parameters, topics and services; the hardware is created on configure.
+
+        A bad start value raises ParameterError with the reason (the node is destroyed).
+        """
         super().__init__(node_name or backend.node_name, **kwargs)
         self.backend = backend
         self._hw = None
@@ -211,8 +171,16 @@ class HardwareNode(LifecycleNode):
         self._core_for_diag: Optional[IoCore] = None
         self._priority = 0
         self._controller = None
-        self._declare_parameters()
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        spec = RIG_SPEC + backend.spec
+        self._configure_time = frozenset(
+            p.name for p in spec if not p.read_only and p.name not in RUNTIME_PARAMETERS)
+        try:
+            self._params = SpecParameters(self, spec, validate=self._check_change,
+                                          apply=self._apply_change)
+        except ParameterError:
+            self.destroy_node()
+            raise
+        self._rig = RigConsensus(self, self._rig_values())
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -228,61 +196,39 @@ class HardwareNode(LifecycleNode):
         # no guard conditions). The outputs are already safe when a fault is flagged.
         self._fault_timer = self.create_timer(FAULT_POLL_PERIOD,
                                               self._guard(self._on_fault_signal))
-        period = self._number('diagnostics_period', positive=True)
-        self._diag_timer = self.create_timer(period, self._guard(self._publish_diagnostics))
+        self._diag_timer = self.create_timer(self._params['diagnostics_period'],
+                                             self._guard(self._publish_diagnostics))
         self.get_logger().info(
             f'{self.get_name()} ({backend.kind} backend) created; '
-            f'autostart={self.get_parameter("autostart").value}')
+            f'autostart={self._params["autostart"]}')
 
     # ------------------------------------------------------------------ parameters
-    def _declare_parameters(self) -> None:
-        self.declare_parameter('autostart', True)
-        self.declare_parameter('events_executor', False)
-        for name, (default, description) in LOOP_PARAMETERS.items():
-            self.declare_parameter(name, default,
-                                   ParameterDescriptor(description=description,
-                                                       dynamic_typing=True))
-        daq_defaults = DaqConfig().to_dict()
-        declared = {name: daq_defaults[field] for name, field in DAQ_PARAMETER_NAMES.items()}
-        declared.update(self.backend.parameters)
-        for name, value in declared.items():
-            # numbers may be written as 200 or 200.0 (validated on configure)
-            numeric = isinstance(value, float) or (
-                isinstance(value, list) and any(isinstance(v, float) for v in value))
-            self.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=numeric))
+    @property
+    def parameters(self) -> dict:
+        """Return the node's current (validated, normalised) parameter values."""
+        return dict(self._params.values)
 
-    def _configure_time_parameters(self):
-        names = list(LOOP_PARAMETERS) + list(DAQ_PARAMETER_NAMES) + list(self.backend.parameters)
-        return set(names + ['events_executor']) - {'diagnostics_period'}
+    def _rig_values(self) -> dict:
+        return {name: self._params[name] for name in RIG_SPEC.names}
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
+    def _check_change(self, changes: dict, values: dict) -> None:
+        """Refuse a change of a parameter read on configure while the node is configured."""
         if self._core is None:
-            return SetParametersResult(successful=True)
-        fixed = self._configure_time_parameters()
-        changed = [p.name for p in params if p.name in fixed]
-        if changed:
-            return SetParametersResult(
-                successful=False,
-                reason=f'{changed} are read on configure: deactivate and clean up first')
-        return SetParametersResult(successful=True)
+            return
+        fixed = sorted(name for name in changes if name in self._configure_time)
+        if fixed:
+            raise ValueError(f'{fixed} are read on configure: deactivate and clean up first')
 
-    def _number(self, name: str, positive: bool = False) -> float:
-        value = self.get_parameter(name).value
-        if isinstance(value, bool) or not isinstance(value, _NUMBER):
-            raise ValueError(f'parameter {name}: expected a number, got {value!r}')
-        value = float(value)
-        if not math.isfinite(value) or (positive and value <= 0):
-            raise ValueError(f'parameter {name}: expected a finite positive number, got {value!r}')
-        return value
-
-    def _values(self) -> dict:
-        names = list(DAQ_PARAMETER_NAMES) + list(self.backend.parameters)
-        values = {}
-        for name in names:
-            value = self.get_parameter(name).value
-            values[name] = list(value) if isinstance(value, (list, tuple)) or (
-                hasattr(value, 'tolist') and not isinstance(value, str)) else value
-        return values
+    def _apply_change(self, changes: dict, values: dict) -> None:
+        """Apply the runtime parameters (the others are read on the next configure)."""
+        if 'diagnostics_period' in changes:
+            self._diag_timer.timer_period_ns = int(round(values['diagnostics_period'] * 1e9))
+        if 'torque_limit' in changes:
+            core = self._core
+            if core is not None:
+                core.torque_limit = values['torque_limit']
+            self.get_logger().info(f'torque limit now {values["torque_limit"]:.4g} N·m')
+            self._rig.publish(self._rig_values())
 
     # ------------------------------------------------------------------ guards
     def _guard(self, callback):
@@ -295,14 +241,14 @@ class HardwareNode(LifecycleNode):
                 self._report_fault(f'exception in {callback.__name__}', exc)
                 if len(args) == 2 and hasattr(args[1], 'success'):  # service response
                     args[1].success = False
-                    args[1].message = f'internal error: {_one_line(exc)}'
+                    args[1].message = f'internal error: {one_line(exc, _PLAIN)}'
                     return args[1]
                 return None
         return guarded
 
     def _report_fault(self, where: str, exc: BaseException) -> None:
         """Safe-stop now (any thread) and let the executor thread take the error transition."""
-        message = f'{where}: {_one_line(exc)}'
+        message = f'{where}: {one_line(exc, _PLAIN)}'
         self.get_logger().error(f'{message}; stopping outputs')
         self.get_logger().debug(''.join(traceback.format_exception(exc)))
         core = self._core
@@ -315,7 +261,7 @@ class HardwareNode(LifecycleNode):
 
     def _on_io_fault(self, exc: BaseException) -> None:
         """Call from the I/O thread after it safe-stopped: schedule the error transition."""
-        self._fault = f'I/O loop: {_one_line(exc)}'
+        self._fault = f'I/O loop: {one_line(exc, _PLAIN)}'
         self.get_logger().error(f'{self._fault}; outputs stopped (0 V, enable low)')
         self._fault_pending = True
 
@@ -356,33 +302,21 @@ class HardwareNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Create the backend from the parameters and configure it (one error line on failure)."""
         hw = None
+        values = self._params.values
         try:
-            rate = self._number('rate_hz', positive=True)
-            hw = self.backend.create(self._values(), rate)
-            core = IoCore(hw, rate_hz=rate,
-                          torque_limit=self._number('torque_limit', positive=True),
-                          command_timeout=self._number('command_timeout', positive=True),
-                          velocity_cutoff_hz=self._number('velocity_filter_cutoff_hz',
-                                                          positive=True),
+            hw = self.backend.create(values)
+            core = IoCore(hw, rate_hz=values['rate_hz'], torque_limit=values['torque_limit'],
+                          command_timeout=values['command_timeout'],
+                          velocity_cutoff_hz=values['velocity_filter_cutoff_hz'],
                           stamp=lambda: self.get_clock().now().to_msg(),
                           estop_latched=self._estop)
-            priority = self.get_parameter('realtime_priority').value
-            if isinstance(priority, bool) or not isinstance(priority, int) \
-                    or not 0 <= priority <= 99:
-                raise ValueError(f'parameter realtime_priority: expected an integer in 0..99, '
-                                 f'got {priority!r}')
-            self._priority = priority
+            self._priority = values['realtime_priority']
             core.set_controller(self._controller)
             hw.configure()
-        except (HardwareError, ValueError, TypeError, ImportError) as exc:
-            if hw is not None:
-                hw.close()
-            self.get_logger().error(f'configure failed: {_one_line(exc)}')
-            return TransitionCallbackReturn.FAILURE
         except Exception as exc:  # noqa: B902 - report in one line, never leave tasks open
             if hw is not None:
                 hw.close()
-            self.get_logger().error(f'configure failed: {_one_line(exc)}')
+            self.get_logger().error(f'configure failed: {one_line(exc, _PLAIN)}')
             return TransitionCallbackReturn.FAILURE
         self._hw = hw
         self._core = core
@@ -404,7 +338,7 @@ class HardwareNode(LifecycleNode):
         except Exception as exc:  # noqa: B902 - activation failure: stay inactive, outputs safe
             self._stop_thread()
             self._core.deactivate()
-            self.get_logger().error(f'activate failed: {_one_line(exc)}; {OUTPUTS_SAFE}')
+            self.get_logger().error(f'activate failed: {one_line(exc, _PLAIN)}; {OUTPUTS_SAFE}')
             return TransitionCallbackReturn.FAILURE
         self.get_logger().info(
             'active: enable ' + ('LOW (e-stop latched: call /fivebar/reset)' if self._estop
@@ -460,7 +394,7 @@ class HardwareNode(LifecycleNode):
             try:
                 self.trigger_shutdown()
             except Exception as exc:  # noqa: B902 - fall back to closing directly
-                self.get_logger().error(f'shutdown transition failed: {_one_line(exc)}')
+                self.get_logger().error(f'shutdown transition failed: {one_line(exc, _PLAIN)}')
         return self.emergency_close()
 
     def emergency_close(self) -> bool:
@@ -585,6 +519,9 @@ class HardwareNode(LifecycleNode):
         values = {'lifecycle_state': state, 'backend': self.backend.kind,
                   'estop_latched': str(self._estop).lower(),
                   'fault': self._fault or ''}
+        mismatches = dict(self._rig.mismatches)
+        values['rig_mismatch'] = '; '.join(f'{peer}: {why}'
+                                           for peer, why in sorted(mismatches.items()))
         level, message = DiagnosticStatus.OK, 'running'
         if core is not None:
             s = core.stats.summary(time.monotonic())
@@ -619,6 +556,10 @@ class HardwareNode(LifecycleNode):
                 })
         if self._fault:
             level, message = DiagnosticStatus.ERROR, f'fault: {self._fault}'
+        elif mismatches:
+            level = DiagnosticStatus.ERROR
+            message = (f'rig parameters differ from {", ".join(sorted(mismatches))}: load the '
+                       'same rig.yaml in every node')
         elif state != 'active':
             level, message = DiagnosticStatus.WARN, f'not active ({state}): outputs 0 V'
         elif self._estop:
@@ -669,9 +610,10 @@ def run(backend: Backend, args=None, companions=None) -> int:
     """
     Run a HardwareNode until SIGINT/SIGTERM; return the process exit status.
 
-    0 after a signal; 1 if autostart failed (e.g. no NI-DAQmx driver), a companion refused to
-    start, or on an unexpected error. Whatever happens, the backend is safe-stopped and closed
-    before returning.
+    0 after a signal; 1 if a start value of a parameter is refused, autostart failed (e.g. no
+    NI-DAQmx driver), a companion refused to start, or on an unexpected error (one log line
+    each but the last, which adds the traceback). Whatever happens, the backend is safe-stopped
+    and closed before returning.
 
     ``companions(hw)`` (optional) builds further nodes of the same process, e.g. the in-process
     controller of ``haptic_loop_node``; they are spun by the same executor and destroyed after
@@ -692,13 +634,13 @@ def run(backend: Backend, args=None, companions=None) -> int:
     status = 0
     try:
         node = HardwareNode(backend)
-        executor = make_executor(bool(node.get_parameter('events_executor').value))
+        executor = make_executor(node.parameters['events_executor'])
         executor.add_node(node)
         if companions is not None:
             others = list(companions(node))
             for other in others:
                 executor.add_node(other)
-        if node.get_parameter('autostart').value and not node.autostart():
+        if node.parameters['autostart'] and not node.autostart():
             status = 1
         else:
             while not stop.is_set() and rclpy.ok():
@@ -711,9 +653,13 @@ def run(backend: Backend, args=None, companions=None) -> int:
     except StartupRefused as exc:
         status = 1
         node.get_logger().fatal(f'refusing to start: {exc}')
+    except ParameterError as exc:  # a bad start value: the node was not created
+        status = 1
+        rclpy.logging.get_logger(backend.node_name).fatal(
+            f'refusing to start: invalid parameter: {one_line(exc, _PLAIN)}')
     except BaseException as exc:  # noqa: B902 - any error still ends in a safe stop
         status = 1
-        message = f'unexpected error: {_one_line(exc)}'
+        message = f'unexpected error: {one_line(exc, _PLAIN)}'
         if node is not None:
             node.get_logger().error(message + '\n' + traceback.format_exc())
         else:

@@ -7,19 +7,19 @@ line, and stop safely. Two backends implement it: `NidaqmxHardware` (the thesis 
 and the simulated device of the fake-hardware node.
 
 The base class owns everything both backends must do identically: the torque → volts
-conversion with the symmetric voltage clamp, the rejection of NaN/inf commands (which zeroes
-the outputs), the state checks, the locking, and the safe-stop sequence (0 V on both outputs,
-then enable low, every step attempted even if an earlier one failed). A backend only
-implements the raw I/O hooks (`_open_io`, `_start_io`, `_read_positions`, `_write_volts`,
-`_write_enable`, `_close_io`).
+conversion with the symmetric voltage clamp (``fivebar_kinematics.rig.torque_to_volts``, the
+one home of that formula; gain and clamp validated by the shared rig spec), the rejection of
+NaN/inf commands (which zeroes the outputs), the state checks, the locking, and the safe-stop
+sequence (0 V on both outputs, then enable low, every step attempted even if an earlier one
+failed). A backend only implements the raw I/O hooks (`_open_io`, `_start_io`,
+`_read_positions`, `_write_volts`, `_write_enable`, `_close_io`).
 
 Motor order is joint order: index 0 is motor 1 (``theta1``), index 1 is motor 2 (``theta2``).
-Angles in radians, torques in N·m at the motor shaft, voltages in volts.
+Angles in radians, torques in N·m at the motor shaft, voltages in volts. `DaqConfig` takes its
+rules and defaults from the daq_node spec (:mod:`fivebar_daq.params`).
 """
 
 import abc
-import array
-import collections.abc
 import dataclasses
 import logging
 import math
@@ -27,12 +27,13 @@ import threading
 from typing import Any, Mapping, Optional, Sequence, Tuple
 
 from fivebar_kinematics import rig
+from fivebar_kinematics.checks import one_line
+from fivebar_kinematics.params import HARDWARE_SPEC
 import numpy as np
 
-_LOG = logging.getLogger(__name__)
+from .params import DAQ_NODE_SPEC, validate_fields
 
-#: Largest analog output range of the NI devices of the rig (V); the clamp must lie inside.
-DAQ_AO_RANGE = 10.0
+_LOG = logging.getLogger(__name__)
 
 #: The node to run instead when the NI-DAQmx driver or the DAQ devices are missing.
 FAKE_HARDWARE_HINT = ('run `ros2 run fivebar_daq fake_hardware_node` instead to use the '
@@ -60,24 +61,12 @@ def _as_pair(values, what: str) -> np.ndarray:
     return array
 
 
-def torque_to_volts(torque, volts_per_nm: float = rig.VOLTS_PER_NM,
-                    voltage_limit: float = rig.VOLTAGE_LIMIT) -> np.ndarray:
-    """
-    Return the clamped output voltages (2,) for the requested motor torques (2,) in N·m.
-
-    volts = volts_per_nm · torque, clipped to [-voltage_limit, +voltage_limit]. Raises
-    ValueError if ``torque`` is not two finite numbers.
-    """
+def _torque_pair(torque) -> np.ndarray:
+    """Return ``torque`` as two finite numbers (N·m), or raise ValueError."""
     torque = _as_pair(torque, 'torque')
     if not np.all(np.isfinite(torque)):
         raise ValueError(f'torque must be finite, got {torque.tolist()}')
-    return np.asarray(rig.torque_to_volts(torque, volts_per_nm, voltage_limit), dtype=float)
-
-
-def volts_to_torque(volts, volts_per_nm: float = rig.VOLTS_PER_NM) -> np.ndarray:
-    """Return the motor torques (N·m) the amplifiers produce for output voltages ``volts``."""
-    return np.asarray(rig.volts_to_torque(np.asarray(volts, dtype=float), volts_per_nm),
-                      dtype=float)
+    return torque
 
 
 def encoder_angle(raw_deg: float, sign: int = 1,
@@ -108,11 +97,9 @@ class HardwareInterface(abc.ABC):
 
     def __init__(self, volts_per_nm: float = rig.VOLTS_PER_NM,
                  voltage_limit: float = rig.VOLTAGE_LIMIT):
-        """Set the amplifier gain (V per N·m) and the symmetric voltage clamp (V)."""
-        _check_positive('volts_per_nm', volts_per_nm)
-        _check_positive('voltage_limit', voltage_limit)
-        self._volts_per_nm = float(volts_per_nm)
-        self._voltage_limit = float(voltage_limit)
+        """Set the amplifier gain (V per N·m) and the symmetric voltage clamp (V), as the spec."""
+        self._volts_per_nm = HARDWARE_SPEC['volts_per_nm'].validate(volts_per_nm)
+        self._voltage_limit = HARDWARE_SPEC['voltage_limit'].validate(voltage_limit)
         self._lock = threading.RLock()
         self._configured = False
         self._started = False
@@ -158,7 +145,7 @@ class HardwareInterface(abc.ABC):
     @property
     def last_torques(self) -> np.ndarray:
         """Copy of the applied torques (2,) N·m corresponding to `last_voltages`."""
-        return volts_to_torque(self._last_voltages, self._volts_per_nm)
+        return rig.volts_to_torque(self._last_voltages, self._volts_per_nm)
 
     # ------------------------------------------------------------------ public API
     def configure(self) -> None:
@@ -203,14 +190,15 @@ class HardwareInterface(abc.ABC):
         """
         with self._lock:
             try:
-                volts = torque_to_volts(torque, self._volts_per_nm, self._voltage_limit)
+                volts = rig.torque_to_volts(_torque_pair(torque), self._volts_per_nm,
+                                            self._voltage_limit)
             except ValueError:
                 if self._configured:
                     self._zero_outputs_best_effort()
                 raise
             self._require('write_torques', started=True)
             self._apply_volts(volts)
-            return volts_to_torque(volts, self._volts_per_nm)
+            return rig.volts_to_torque(volts, self._volts_per_nm)
 
     def set_enable(self, on: bool) -> None:
         """Drive the amplifier enable line; raise HardwareError if not configured or on failure."""
@@ -324,47 +312,20 @@ class HardwareInterface(abc.ABC):
         """
 
 
-def _check_positive(name: str, value) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f'{name} must be a number, got {value!r}')
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {value!r}')
-
-
 # --------------------------------------------------------------------------- configuration
 
-def _name(field: str, value, allow_slash: bool = False) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise ValueError(f'DaqConfig.{field}: expected a non-empty string, got {value!r}')
-    if not allow_slash and '/' in value:
-        raise ValueError(f"DaqConfig.{field}: {value!r} must not contain '/' "
-                         '(the device name is added separately)')
-    return value.strip()
-
-
-def _is_seq(value) -> bool:
-    """Return whether ``value`` is a list-like (list, tuple, array, ndarray), not a string."""
-    return (isinstance(value, (collections.abc.Sequence, array.array, np.ndarray))
-            and not isinstance(value, (str, bytes)))
-
-
-def _names(field: str, value, count: int) -> Tuple[str, ...]:
-    if not _is_seq(value) or len(value) != count:
-        raise ValueError(f'DaqConfig.{field}: expected {count} names, got {value!r}')
-    names = tuple(_name(field, v) for v in value)
-    if len(set(names)) != count:
-        raise ValueError(f'DaqConfig.{field}: names must be distinct, got {names!r}')
-    return names
-
-
-def _number(field: str, value, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f'DaqConfig.{field}: expected a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0):
-        kind = 'finite positive' if positive else 'finite'
-        raise ValueError(f'DaqConfig.{field}: expected a {kind} number, got {value!r}')
-    return value
+#: DaqConfig field -> the ROS parameter that holds its rule and default (DAQ_NODE_SPEC and the
+#: shared HARDWARE_SPEC); ``timeout`` is the parameter ``daq_timeout``.
+DAQ_CONFIG_PARAMETERS = {
+    'ao_device': 'ao_device', 'ao_channels': 'ao_channels', 'enable_line': 'enable_line',
+    'encoder_device': 'encoder_device', 'encoder_counters': 'encoder_counters',
+    'encoder_terminals': 'encoder_terminals', 'pulses_per_rev': 'pulses_per_rev',
+    'initial_angle_deg': 'initial_angle_deg', 'volts_per_nm': 'volts_per_nm',
+    'voltage_limit': 'voltage_limit', 'encoder_signs': 'encoder_signs', 'timeout': 'daq_timeout',
+}
+_DAQ_SPEC = DAQ_NODE_SPEC + HARDWARE_SPEC.select(('volts_per_nm', 'voltage_limit'))
+_DAQ_FIELDS = {field: _DAQ_SPEC[name] for field, name in DAQ_CONFIG_PARAMETERS.items()}
+_D = {field: param.default for field, param in _DAQ_FIELDS.items()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -378,50 +339,33 @@ class DaqConfig:
     the field.
     """
 
-    ao_device: str = rig.AO_DEVICE
-    ao_channels: Tuple[str, str] = rig.AO_CHANNELS
-    enable_line: str = rig.ENABLE_LINE
-    encoder_device: str = rig.ENCODER_DEVICE
-    encoder_counters: Tuple[str, str] = rig.ENCODER_COUNTERS
+    ao_device: str = _D['ao_device']
+    ao_channels: Tuple[str, str] = _D['ao_channels']
+    enable_line: str = _D['enable_line']
+    encoder_device: str = _D['encoder_device']
+    encoder_counters: Tuple[str, str] = _D['encoder_counters']
     encoder_terminals: Tuple[Tuple[str, str], Tuple[str, str]] = rig.ENCODER_TERMINALS
-    pulses_per_rev: int = rig.PULSES_PER_REV
-    initial_angle_deg: float = rig.INITIAL_ANGLE_DEG
-    volts_per_nm: float = rig.VOLTS_PER_NM
-    voltage_limit: float = rig.VOLTAGE_LIMIT
-    encoder_signs: Tuple[int, int] = (1, 1)
-    timeout: float = 1.0  # s, for every read and write call
+    pulses_per_rev: int = _D['pulses_per_rev']
+    initial_angle_deg: float = _D['initial_angle_deg']
+    volts_per_nm: float = _D['volts_per_nm']
+    voltage_limit: float = _D['voltage_limit']
+    encoder_signs: Tuple[int, int] = _D['encoder_signs']
+    timeout: float = _D['timeout']  # s, for every read and write call
 
     def __post_init__(self):
-        """Validate and normalise every field; raise ValueError naming the bad field."""
-        set_ = object.__setattr__
-        set_(self, 'ao_device', _name('ao_device', self.ao_device))
-        set_(self, 'ao_channels', _names('ao_channels', self.ao_channels, 2))
-        enable_line = _name('enable_line', self.enable_line, allow_slash=True)
-        if enable_line.startswith('/'):
-            raise ValueError(f'DaqConfig.enable_line: {enable_line!r} must not start with '
-                             "'/' (the device name is added separately)")
-        set_(self, 'enable_line', enable_line)
-        set_(self, 'encoder_device', _name('encoder_device', self.encoder_device))
-        set_(self, 'encoder_counters', _names('encoder_counters', self.encoder_counters, 2))
-        set_(self, 'encoder_terminals', _terminals(self.encoder_terminals))
-        ppr = self.pulses_per_rev
-        if (isinstance(ppr, bool) or not isinstance(ppr, (int, float, np.integer, np.floating))
-                or not math.isfinite(ppr) or ppr != int(ppr) or ppr <= 0):
-            raise ValueError(f'DaqConfig.pulses_per_rev: expected a positive integer, got {ppr!r}')
-        set_(self, 'pulses_per_rev', int(ppr))
-        set_(self, 'initial_angle_deg', _number('initial_angle_deg', self.initial_angle_deg))
-        set_(self, 'volts_per_nm', _number('volts_per_nm', self.volts_per_nm, positive=True))
-        limit = _number('voltage_limit', self.voltage_limit, positive=True)
-        if limit > DAQ_AO_RANGE:
-            raise ValueError(f'DaqConfig.voltage_limit: {limit} V exceeds the ±{DAQ_AO_RANGE} V '
-                             'analog output range')
-        set_(self, 'voltage_limit', limit)
-        signs = self.encoder_signs
-        if (not _is_seq(signs) or len(signs) != 2
-                or any(isinstance(s, bool) or s not in (1, -1) for s in signs)):
-            raise ValueError(f'DaqConfig.encoder_signs: expected two of +1/-1, got {signs!r}')
-        set_(self, 'encoder_signs', tuple(int(s) for s in signs))
-        set_(self, 'timeout', _number('timeout', self.timeout, positive=True))
+        """Validate and normalise every field from the spec; ValueError naming the bad field."""
+        values = {field: getattr(self, field) for field in _DAQ_FIELDS}
+        values['encoder_terminals'] = _flat_terminals(values['encoder_terminals'])
+        out = validate_fields('DaqConfig', _DAQ_FIELDS, values)
+        a1, b1, a2, b2 = out['encoder_terminals']
+        out['encoder_terminals'] = ((a1, b1), (a2, b2))
+        for field, value in out.items():
+            object.__setattr__(self, field, value)
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> 'DaqConfig':
+        """Build from the node's parameter values (``daq_timeout`` etc.; others ignored)."""
+        return cls(**{field: values[name] for field, name in DAQ_CONFIG_PARAMETERS.items()})
 
     @classmethod
     def field_names(cls) -> Tuple[str, ...]:
@@ -476,33 +420,15 @@ class DaqConfig:
                      for pair in self.encoder_terminals)
 
 
-def _terminals(value) -> Tuple[Tuple[str, str], Tuple[str, str]]:
-    field = 'encoder_terminals'
-    if not _is_seq(value):
-        raise ValueError(f'DaqConfig.{field}: expected ((A1, B1), (A2, B2)) or [A1, B1, A2, B2], '
-                         f'got {value!r}')
-    if len(value) == 4 and all(isinstance(v, str) for v in value):
-        flat = list(value)
-    elif len(value) == 2 and all(_is_seq(p) and len(p) == 2 for p in value):
-        flat = [t for pair in value for t in pair]
-    else:
-        raise ValueError(f'DaqConfig.{field}: expected ((A1, B1), (A2, B2)) or [A1, B1, A2, B2], '
-                         f'got {value!r}')
-    names = _names(field, flat, 4)
-    return (names[0], names[1]), (names[2], names[3])
+def _flat_terminals(value):
+    """Return nested ``((A1, B1), (A2, B2))`` terminals as ``[A1, B1, A2, B2]`` (else as is)."""
+    if (isinstance(value, (list, tuple)) and len(value) == 2
+            and all(isinstance(p, (list, tuple)) and len(p) == 2 for p in value)):
+        return [t for pair in value for t in pair]
+    return value
 
 
 # --------------------------------------------------------------------------- NI-DAQmx backend
-
-def _one_line(exc: BaseException) -> str:
-    """Return the first non-empty line of an exception message, with its DAQmx code if any."""
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    text = lines[0] if lines else type(exc).__name__
-    code = getattr(exc, 'error_code', None)
-    if code is not None and str(code) not in text:
-        text = f'{text} (DAQmx error {code})'
-    return text
-
 
 class NidaqmxHardware(HardwareInterface):
     """
@@ -574,8 +500,8 @@ class NidaqmxHardware(HardwareInterface):
             self._close_tasks()
             devices = ', '.join(sorted({cfg.ao_device, cfg.encoder_device}))
             raise HardwareError(
-                f'NI-DAQmx driver or DAQ device not available ({_one_line(exc)}); check the '
-                f'NI-DAQmx installation and devices {devices}, or {FAKE_HARDWARE_HINT}') from exc
+                f'NI-DAQmx driver or DAQ device not available: {FAKE_HARDWARE_HINT}, or check '
+                f'the NI-DAQmx installation and devices {devices} ({one_line(exc)})') from exc
         except BaseException:
             self._close_tasks()
             raise
@@ -585,14 +511,14 @@ class NidaqmxHardware(HardwareInterface):
             for task in self._all_tasks():
                 task.start()
         except self._errors() as exc:
-            raise HardwareError(f'starting the DAQ tasks failed: {_one_line(exc)}') from exc
+            raise HardwareError(f'starting the DAQ tasks failed: {one_line(exc)}') from exc
 
     def _read_positions(self) -> np.ndarray:
         cfg = self.config
         try:
             raw = [task.read(timeout=cfg.timeout) for task in self._encoder_tasks]
         except self._errors() as exc:
-            raise HardwareError(f'reading the encoders failed: {_one_line(exc)}') from exc
+            raise HardwareError(f'reading the encoders failed: {one_line(exc)}') from exc
         return np.array([encoder_angle(deg, sign, cfg.initial_angle_deg)
                          for deg, sign in zip(raw, cfg.encoder_signs)])
 
@@ -601,13 +527,13 @@ class NidaqmxHardware(HardwareInterface):
             self._ao_task.write([float(v) for v in volts], auto_start=True,
                                 timeout=self.config.timeout)
         except self._errors() as exc:
-            raise HardwareError(f'writing the motor voltages failed: {_one_line(exc)}') from exc
+            raise HardwareError(f'writing the motor voltages failed: {one_line(exc)}') from exc
 
     def _write_enable(self, on: bool) -> None:
         try:
             self._do_task.write(bool(on), auto_start=True, timeout=self.config.timeout)
         except self._errors() as exc:
-            raise HardwareError(f'writing the enable line failed: {_one_line(exc)}') from exc
+            raise HardwareError(f'writing the enable line failed: {one_line(exc)}') from exc
 
     def _close_io(self) -> bool:
         return self._close_tasks()
@@ -619,7 +545,7 @@ class NidaqmxHardware(HardwareInterface):
             try:
                 task.close()
             except Exception as exc:  # noqa: B902 - attempt every task
-                _LOG.error('closing a DAQ task failed: %s', _one_line(exc))
+                _LOG.error('closing a DAQ task failed: %s', one_line(exc))
                 ok = False
         self._encoder_tasks = []
         self._ao_task = None

@@ -34,19 +34,20 @@ import time
 from typing import Callable, NamedTuple, Optional
 
 from fivebar_daq.command import CommandError, CommandSlot, parse_effort_command
+from fivebar_daq.params import LOOP_SPEC, MAX_RATE_HZ  # noqa: F401  (MAX_RATE_HZ re-exported)
 from fivebar_daq.watchdog import Watchdog
 from fivebar_dynamics.sensing import VelocityFilter  # noqa: F401  (re-exported)
 from fivebar_kinematics import rig
+from fivebar_kinematics.checks import one_line
+from fivebar_kinematics.params import HARDWARE_SPEC
 import numpy as np
 
 #: Default torque limit (N·m): the rig's (shared by every node, fivebar_kinematics.params).
-DEFAULT_TORQUE_LIMIT = rig.TORQUE_LIMIT
+DEFAULT_TORQUE_LIMIT = HARDWARE_SPEC['torque_limit'].default
 #: Default cutoff (Hz) of the first-order low-pass on the finite-difference velocity.
-DEFAULT_VELOCITY_CUTOFF_HZ = 20.0
+DEFAULT_VELOCITY_CUTOFF_HZ = LOOP_SPEC['velocity_filter_cutoff_hz'].default
 #: Default command watchdog timeout (s).
-DEFAULT_COMMAND_TIMEOUT = 0.05
-#: Highest loop rate accepted (Hz).
-MAX_RATE_HZ = 5000.0
+DEFAULT_COMMAND_TIMEOUT = LOOP_SPEC['command_timeout'].default
 
 
 class PeriodStats:
@@ -250,7 +251,7 @@ class IoCore:
                                        f'{len(self.joint_names)} finite torques')
         except Exception as exc:  # noqa: B902 - a controller failure is a rejected command
             self.controller_errors += 1
-            self.controller_error = _describe(exc)
+            self.controller_error = one_line(exc, plain_types=())
             self.slot.reject()
         else:
             if torque is not None:
@@ -309,7 +310,7 @@ class IoCore:
     def fault(self, exc: BaseException) -> bool:
         """Record a fault, stop driving and safe-stop the hardware (never raises)."""
         self.daq_errors += 1
-        self._fault = _describe(exc)
+        self._fault = one_line(exc, plain_types=())
         self._active = False
         try:
             with self._lock:
@@ -358,12 +359,6 @@ class IoCore:
     def record_overrun(self) -> None:
         """Count one overrun (a cycle ended after its next deadline)."""
         self.overruns += 1
-
-
-def _describe(exc: BaseException) -> str:
-    """Return a one-line description of an exception."""
-    text = ' '.join(str(exc).split())
-    return f'{type(exc).__name__}: {text}' if text else type(exc).__name__
 
 
 class IoThread:

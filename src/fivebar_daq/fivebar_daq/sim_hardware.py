@@ -34,28 +34,47 @@ import random
 import time
 from typing import Any, Mapping, Optional, Tuple
 
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams, PlantState
 from fivebar_dynamics.sensing import quantize
-from fivebar_kinematics.checks import finite_number
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
+from fivebar_kinematics.params import geometry_from, HARDWARE_SPEC
 import numpy as np
 
-from .hardware import HardwareError, HardwareInterface, volts_to_torque
-from fivebar_dynamics.plant import FiveBarPlant, PlantParams, PlantState
+from .hardware import HardwareError, HardwareInterface
+from .params import ENCODER_SPEC, LOOP_SPEC, SIM_CONFIG_SPEC, SIM_DEVICE_SPEC, validate_fields
 
 
 #: Accepted values of SimulatedHardwareConfig.clock.
-CLOCKS = ('lockstep', 'realtime')
+CLOCKS = SIM_DEVICE_SPEC['sim_clock'].choices
 
-
-def _num(name, value, minimum=None, strict=False, integer=False):
-    return finite_number(value, f'SimulatedHardwareConfig.{name}', minimum, strict, integer)
+#: SimulatedHardwareConfig field -> the parameter that holds its rule (and default, but for
+#: ``clock``: the library steps in lock-step unless told otherwise, the node in real time).
+_FIELDS = {
+    'rate_hz': LOOP_SPEC['rate_hz'],
+    'io_delay': SIM_DEVICE_SPEC['io_delay'],
+    'position_noise': SIM_DEVICE_SPEC['noise'],
+    'seed': SIM_DEVICE_SPEC['seed'],
+    'initial_angles': SIM_DEVICE_SPEC['initial_angles'],
+    'initial_angle_deg': ENCODER_SPEC['initial_angle_deg'],
+    'counts_per_rev': SIM_CONFIG_SPEC['counts_per_rev'],
+    'quantize': SIM_DEVICE_SPEC['quantize'],
+    'volts_per_nm': HARDWARE_SPEC['volts_per_nm'],
+    'voltage_limit': HARDWARE_SPEC['voltage_limit'],
+    'reset_on_configure': SIM_CONFIG_SPEC['reset_on_configure'],
+    'clock': SIM_DEVICE_SPEC['sim_clock'],
+    'max_step': SIM_CONFIG_SPEC['max_step'],
+}
+_D = {name: param.default for name, param in _FIELDS.items()}
 
 
 @dataclass(frozen=True)
 class SimulatedHardwareConfig:
     """
     Every knob of the simulated rig; invalid values raise ValueError naming the field.
+
+    The rules and defaults are the parameters' of :mod:`fivebar_daq.params` (``clock``'s default
+    excepted: 'lockstep' here, 'realtime' in fake_hardware_node).
 
     rate_hz (Hz): I/O rate; each `read_positions` advances the plant by 1 / rate_hz.
     io_delay (I/O periods, integer >= 0): delay from a voltage write to the amplifier output.
@@ -73,50 +92,28 @@ class SimulatedHardwareConfig:
     monotonic time, at most ``max_step`` s per read); see the module docstring.
     """
 
-    rate_hz: float = rig.RATE_HZ
-    io_delay: int = 0
-    position_noise: float = 0.0
-    seed: int = 0
-    initial_angles: Tuple[float, float] = rig.HOME_ANGLES
-    initial_angle_deg: float = rig.INITIAL_ANGLE_DEG
-    counts_per_rev: int = rig.COUNTS_PER_REV
-    quantize: bool = True
-    volts_per_nm: float = rig.VOLTS_PER_NM
-    voltage_limit: float = rig.VOLTAGE_LIMIT
-    reset_on_configure: bool = True
+    rate_hz: float = _D['rate_hz']
+    io_delay: int = _D['io_delay']
+    position_noise: float = _D['position_noise']
+    seed: int = _D['seed']
+    initial_angles: Tuple[float, float] = _D['initial_angles']
+    initial_angle_deg: float = _D['initial_angle_deg']
+    counts_per_rev: int = _D['counts_per_rev']
+    quantize: bool = _D['quantize']
+    volts_per_nm: float = _D['volts_per_nm']
+    voltage_limit: float = _D['voltage_limit']
+    reset_on_configure: bool = _D['reset_on_configure']
     clock: str = 'lockstep'
-    max_step: float = 0.1
+    max_step: float = _D['max_step']
     plant: PlantParams = field(default_factory=PlantParams)
     geometry: FiveBarGeometry = field(default_factory=FiveBarGeometry)
 
     def __post_init__(self):
-        """Validate and normalise every field."""
-        set_ = object.__setattr__
-        if self.clock not in CLOCKS:
-            raise ValueError(f'SimulatedHardwareConfig.clock: expected one of {CLOCKS}, '
-                             f'got {self.clock!r}')
-        set_(self, 'max_step', _num('max_step', self.max_step, 0.0, strict=True))
-        set_(self, 'rate_hz', _num('rate_hz', self.rate_hz, 0.0, strict=True))
-        set_(self, 'io_delay', _num('io_delay', self.io_delay, 0, integer=True))
-        set_(self, 'position_noise', _num('position_noise', self.position_noise, 0.0))
-        set_(self, 'seed', _num('seed', self.seed, integer=True))
-        try:
-            angles = tuple(float(a) for a in self.initial_angles)
-        except (TypeError, ValueError):
-            angles = ()
-        if len(angles) != 2 or not all(math.isfinite(a) for a in angles):
-            raise ValueError('SimulatedHardwareConfig.initial_angles: expected two finite '
-                             f'angles (rad), got {self.initial_angles!r}')
-        set_(self, 'initial_angles', angles)
-        set_(self, 'initial_angle_deg', _num('initial_angle_deg', self.initial_angle_deg))
-        set_(self, 'counts_per_rev', _num('counts_per_rev', self.counts_per_rev, 1,
-                                          integer=True))
-        for name in ('quantize', 'reset_on_configure'):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f'SimulatedHardwareConfig.{name}: expected a bool, '
-                                 f'got {getattr(self, name)!r}')
-        set_(self, 'volts_per_nm', _num('volts_per_nm', self.volts_per_nm, 0.0, strict=True))
-        set_(self, 'voltage_limit', _num('voltage_limit', self.voltage_limit, 0.0, strict=True))
+        """Validate and normalise every field from the spec; ValueError naming the bad one."""
+        out = validate_fields('SimulatedHardwareConfig', _FIELDS,
+                              {name: getattr(self, name) for name in _FIELDS})
+        for name, value in out.items():
+            object.__setattr__(self, name, value)
         if not isinstance(self.plant, PlantParams):
             raise ValueError('SimulatedHardwareConfig.plant: expected PlantParams, got '
                              f'{type(self.plant).__name__}')
@@ -153,10 +150,28 @@ class SimulatedHardwareConfig:
         if unknown:
             raise ValueError(f'SimulatedHardwareConfig: unknown parameter(s) {unknown}')
         kwargs = {k: v for k, v in values.items() if k in own}
-        if 'initial_angles' in kwargs:
-            kwargs['initial_angles'] = tuple(kwargs['initial_angles'])
         plant = PlantParams.from_dict({k: v for k, v in values.items() if k in plant_keys})
         return cls(plant=plant, geometry=geometry or FiveBarGeometry(), **kwargs)
+
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> 'SimulatedHardwareConfig':
+        """
+        Build from fake_hardware_node's parameter values (its spec plus the rig spec).
+
+        ``plant.*`` become the `PlantParams`, the rig's geometry the mechanism's, and the
+        encoders count 4 × ``pulses_per_rev`` per revolution (X4), from ``initial_angle_deg``.
+        """
+        plant = PlantParams.from_dict({name[len('plant.'):]: value
+                                       for name, value in values.items()
+                                       if name.startswith('plant.')})
+        return cls(rate_hz=values['rate_hz'], io_delay=values['io_delay'],
+                   position_noise=values['noise'], seed=values['seed'],
+                   initial_angles=values['initial_angles'],
+                   initial_angle_deg=values['initial_angle_deg'],
+                   counts_per_rev=4 * values['pulses_per_rev'], quantize=values['quantize'],
+                   volts_per_nm=values['volts_per_nm'], voltage_limit=values['voltage_limit'],
+                   clock=values['sim_clock'], plant=plant,
+                   geometry=geometry_from(values))
 
 
 class SimulatedHardware(HardwareInterface):
@@ -259,7 +274,7 @@ class SimulatedHardware(HardwareInterface):
         self._delay_line.append(self._volts)
         volts = self._delay_line[0]
         if self._amp_enabled:
-            torque = volts_to_torque(volts, self._volts_per_nm)
+            torque = rig.volts_to_torque(volts, self._volts_per_nm)
         else:
             torque = (0.0, 0.0)
         plant = self._plant

@@ -1,11 +1,16 @@
-"""The shared conversions and the HardwareInterface contract, independent of any DAQ backend."""
+"""
+The shared conversions and the HardwareInterface contract, independent of any DAQ backend.
+
+The torque ↔ volts conversion has one home, ``fivebar_kinematics.rig`` (the interface and the
+controller both use it); its properties are checked here, where the clamp protects the rig.
+"""
 
 import logging
 import math
 
-from fivebar_daq.hardware import (
-    encoder_angle, HardwareError, HardwareInterface, torque_to_volts, volts_to_torque)
+from fivebar_daq.hardware import encoder_angle, HardwareError, HardwareInterface
 from fivebar_kinematics import rig
+from fivebar_kinematics.rig import torque_to_volts, volts_to_torque
 from hypothesis import given, strategies as st
 import numpy as np
 import pytest
@@ -72,14 +77,6 @@ def test_applied_torque_never_exceeds_the_request_or_the_limit(torque):
     assert np.all(np.abs(applied) <= np.abs(torque) * (1 + 1e-12))
     assert np.all(np.abs(applied) <= LIMIT / GAIN * (1 + 1e-12))
     assert np.all(np.sign(applied) == np.sign(torque))
-
-
-@pytest.mark.parametrize('bad', [[math.nan, 0.0], [0.0, math.inf], [-math.inf, 1.0],
-                                 [0.0], [0.0, 0.0, 0.0], [[0.0, 0.0]], 'xy', None])
-def test_bad_torque_is_rejected(bad):
-    """NaN, inf and wrong shapes raise ValueError."""
-    with pytest.raises(ValueError):
-        torque_to_volts(bad)
 
 
 @given(st.floats(min_value=-1e5, max_value=1e5), st.sampled_from([1, -1]),
@@ -172,6 +169,18 @@ def test_custom_gain_and_limit():
         RecordingBackend(volts_per_nm=0.0)
     with pytest.raises(ValueError):
         RecordingBackend(voltage_limit=math.nan)
+
+
+@pytest.mark.parametrize('bad', [[math.nan, 0.0], [0.0, math.inf], [-math.inf, 1.0],
+                                 [0.0], [0.0, 0.0, 0.0], [[0.0, 0.0]], 'xy', None])
+def test_bad_torque_is_rejected(bad):
+    """NaN, inf and wrong shapes raise ValueError (write_torques checks, rig converts)."""
+    hw = RecordingBackend()
+    hw.configure()
+    hw.start()
+    with pytest.raises(ValueError):
+        hw.write_torques(bad)
+    assert hw.calls[-1] == ('volts', (0.0, 0.0))
 
 
 def test_nan_torque_zeroes_outputs():

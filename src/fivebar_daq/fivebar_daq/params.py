@@ -1,0 +1,201 @@
+"""
+Parameter specs of the DAQ nodes (hardware core, no rclpy).
+
+The full spec of each node is :data:`fivebar_kinematics.params.RIG_SPEC` (the shared rig
+values: geometry, ``volts_per_nm``, ``voltage_limit``, ``torque_limit``; set for every node by
+``fivebar_kinematics/config/rig.yaml``) plus the node-specific spec here:
+
+* ``daq_node``: :data:`DAQ_NODE_SPEC` = the I/O loop (:data:`LOOP_SPEC`) and the NI-DAQmx
+  channels and encoders;
+* ``fake_hardware_node``: :data:`FAKE_HARDWARE_SPEC` = the I/O loop, the encoder model
+  (:data:`ENCODER_SPEC`), the simulated device (:data:`SIM_DEVICE_SPEC`) and the plant
+  (``plant.*``, :data:`fivebar_dynamics.params.PLANT_SPEC`).
+
+``config/daq.yaml`` and ``config/fake_hardware.yaml`` are ``<SPEC>.yaml(<HEADER>)`` of these.
+The backends' configurations (:class:`~fivebar_daq.hardware.DaqConfig`,
+:class:`~fivebar_daq.sim_hardware.SimulatedHardwareConfig`) validate their fields with the same
+:class:`~fivebar_parameters.spec.Param` objects (:func:`validate_fields`), so a rule and a
+default are written once. Everything but ``diagnostics_period`` and ``torque_limit`` is read on
+configure (the node refuses a change while configured: deactivate and clean up first).
+"""
+
+from dataclasses import replace
+import math
+from typing import Any, Dict, Mapping
+
+from fivebar_dynamics.params import PLANT_SPEC
+from fivebar_kinematics import rig
+from fivebar_parameters.spec import Param, ParameterError, Spec
+
+#: Highest loop rate accepted (Hz).
+MAX_RATE_HZ = 5000.0
+
+
+def _read_on_configure(param: Param) -> Param:
+    """Return ``param`` with '(read on configure)' at the end of its description."""
+    return replace(param, description=param.description + ' (read on configure)')
+
+
+def _on_configure(spec: Spec) -> Spec:
+    """Return ``spec`` with '(read on configure)' in every description."""
+    return Spec(tuple(_read_on_configure(p) for p in spec), spec.checks)
+
+
+def _name(value: str) -> None:
+    if not value.strip() or value != value.strip():
+        raise ValueError(f'expected a non-empty name without surrounding spaces, got {value!r}')
+
+
+def _device(value: str) -> None:
+    _name(value)
+    if '/' in value:
+        raise ValueError(f"{value!r} must not contain '/' (the device name is added "
+                         'separately)')
+
+
+def _line(value: str) -> None:
+    _name(value)
+    if value.startswith('/'):
+        raise ValueError(f"{value!r} must not start with '/' (the device name is added "
+                         'separately)')
+
+
+def _distinct_names(values) -> None:
+    for v in values:
+        _device(v)
+    if len(set(values)) != len(values):
+        raise ValueError(f'names must be distinct, got {list(values)}')
+
+
+def _signs(values) -> None:
+    if any(v not in (1, -1) for v in values):
+        raise ValueError(f'each sign must be +1 or -1, got {list(values)}')
+
+
+#: The I/O loop, common to both nodes.
+LOOP_SPEC = Spec((
+    Param('autostart', True, 'walk the node to active at start-up (configure, activate); '
+          'the process exits 1 if that fails', read_only=True),
+    Param('events_executor', False, "spin rclpy's experimental C++ EventsExecutor instead of "
+          'the SingleThreadedExecutor (opt-in)', read_only=True),
+    _read_on_configure(Param('rate_hz', float(rig.RATE_HZ), 'I/O loop rate', unit='Hz',
+                             min=1.0, max=MAX_RATE_HZ)),
+    _read_on_configure(Param('command_timeout', 0.05, 'watchdog: the output goes to 0 V when '
+                             'no valid effort command arrived for this long', unit='s',
+                             min=0.001, max=1.0)),
+    _read_on_configure(Param('velocity_filter_cutoff_hz', 20.0, 'cutoff of the first-order '
+                             'low-pass on the finite-difference velocity', unit='Hz',
+                             min=0.1, max=1000.0)),
+    Param('diagnostics_period', 1.0, 'period of /diagnostics (changeable at runtime)',
+          unit='s', min=0.05, max=60.0),
+    _read_on_configure(Param('realtime_priority', 50, 'SCHED_FIFO priority of the I/O thread '
+                             '(as ros2_control; falls back with a warning without '
+                             'CAP_SYS_NICE / rtprio); 0: normal scheduling', min=0, max=99)),
+))
+
+_PULSES_PER_REV = Param('pulses_per_rev', rig.PULSES_PER_REV, 'encoder pulses per revolution '
+                        '(X4 decoding: 4 counts per pulse)', min=1, max=10_000_000)
+_INITIAL_ANGLE_DEG = Param('initial_angle_deg', rig.INITIAL_ANGLE_DEG, 'what the encoder '
+                           'counters read at start (the device is placed there by hand)',
+                           unit='deg', min=-360.0, max=360.0)
+
+#: The encoder model, common to both nodes (the simulated encoders count like the real ones).
+ENCODER_SPEC = _on_configure(Spec((_PULSES_PER_REV, _INITIAL_ANGLE_DEG)))
+
+#: daq_node: the loop and the NI-DAQmx wiring of the thesis rig (App. C).
+DAQ_NODE_SPEC = LOOP_SPEC + _on_configure(Spec((
+    Param('ao_device', rig.AO_DEVICE, 'DAQ device of the analog outputs and the enable line',
+          validator=_device),
+    Param('ao_channels', rig.AO_CHANNELS, 'analog outputs of motor 1 (theta1) and motor 2 '
+          '(theta2), without the device', length=2, validator=_distinct_names),
+    Param('enable_line', rig.ENABLE_LINE, 'digital line of the amplifier enable, without the '
+          'device', validator=_line),
+    Param('encoder_device', rig.ENCODER_DEVICE, 'DAQ device of the encoder counters',
+          validator=_device),
+    Param('encoder_counters', rig.ENCODER_COUNTERS, 'counters of theta1 and theta2, without '
+          'the device', length=2, validator=_distinct_names),
+    Param('encoder_terminals', tuple(t for pair in rig.ENCODER_TERMINALS for t in pair),
+          'encoder inputs A1, B1, A2, B2, without the device', length=4,
+          validator=_distinct_names),
+    _PULSES_PER_REV,
+    _INITIAL_ANGLE_DEG,
+    Param('encoder_signs', (1, 1), 'counting direction per encoder: -1 reverses it about '
+          'initial_angle_deg', min=-1, max=1, length=2, validator=_signs),
+    Param('daq_timeout', 1.0, 'timeout of every DAQmx read and write (a hung call holds the '
+          'last output at most this long before the fault stop)', unit='s', min=0.001,
+          max=2.0),
+)))
+
+#: fake_hardware_node: the simulated device (SimulatedHardwareConfig's node-facing fields).
+SIM_DEVICE_SPEC = _on_configure(Spec((
+    Param('seed', 0, 'seeds the encoder noise and the plant torque noise: same seed, same run',
+          min=0, max=2 ** 31 - 1),
+    Param('noise', 0.0, 'standard deviation of Gaussian noise on each encoder reading',
+          unit='rad', min=0.0, max=0.1),
+    Param('io_delay', 0, 'I/O periods from a voltage write to the amplifier output', min=0,
+          max=100),
+    Param('sim_clock', 'realtime', 'realtime: the plant advances by the elapsed wall time at '
+          'each read, as the rig does when a cycle is late; lockstep: one period per read '
+          '(deterministic, for studies)', choices=('realtime', 'lockstep')),
+    Param('quantize', True, 'report whole encoder counts (2π / (4 pulses_per_rev) rad), like '
+          'the rig'),
+    Param('initial_angles', rig.HOME_ANGLES, 'where the mechanism really is at configure '
+          '(theta1, theta2); the counters read initial_angle_deg there', unit='rad',
+          min=-2.0 * math.pi, max=2.0 * math.pi, length=2),
+)))
+
+#: SimulatedHardwareConfig's fields that no node declares (studies and tests set them).
+SIM_CONFIG_SPEC = Spec((
+    Param('counts_per_rev', rig.COUNTS_PER_REV, 'encoder counts per revolution after X4 '
+          'decoding', min=4, max=40_000_000),
+    Param('reset_on_configure', True, 'put the plant back at initial_angles at rest on every '
+          'configure'),
+    Param('max_step', 0.1, 'realtime clock: largest advance of one read', unit='s', min=1e-4,
+          max=1.0),
+))
+
+#: fake_hardware_node: the loop, the encoder model, the simulated device and the plant.
+FAKE_HARDWARE_SPEC = (LOOP_SPEC + ENCODER_SPEC + SIM_DEVICE_SPEC
+                      + _on_configure(PLANT_SPEC.prefixed('plant')))
+
+_HEADER_TAIL = """\
+The shared rig values (geometry, volts_per_nm, voltage_limit, torque_limit) are not here: they
+come from fivebar_kinematics/config/rig.yaml, which every node loads first (pass it too).
+Everything but diagnostics_period and torque_limit is read on configure (deactivate, clean up,
+change, configure)."""
+
+DAQ_YAML_HEADER = """\
+Parameters of daq_node (the thesis rig through NI-DAQmx): the defaults, generated from
+fivebar_daq.params.DAQ_NODE_SPEC (a test checks it). Edit a copy and pass it with
+  ros2 run fivebar_daq daq_node --ros-args --params-file <rig.yaml> --params-file <copy>
+""" + _HEADER_TAIL
+
+FAKE_HARDWARE_YAML_HEADER = """\
+Parameters of fake_hardware_node (the simulated rig): the defaults, generated from
+fivebar_daq.params.FAKE_HARDWARE_SPEC (a test checks it). Edit a copy and pass it with
+  ros2 run fivebar_daq fake_hardware_node --ros-args --params-file <rig.yaml> --params-file <copy>
+plant.*: the plant model (fivebar_dynamics.params.PLANT_SPEC; the reasoning behind the
+defaults is in the fivebar_daq README), e.g. plant.gravity_direction: [0.0, -1.0] stands the
+rig up.
+""" + _HEADER_TAIL
+
+
+def validate_fields(owner: str, fields: Mapping[str, Param],
+                    values: Mapping[str, Any]) -> Dict[str, Any]:
+    """
+    Return ``{field: normalised value}``, each value checked by its :class:`Param`.
+
+    ``fields`` maps a field of a configuration class ``owner`` to the parameter that holds its
+    rule (the ROS parameter name may differ: ``timeout`` is ``daq_timeout``). A refused value
+    raises :class:`~fivebar_parameters.spec.ParameterError` (a ValueError) naming
+    ``owner.field``.
+    """
+    out = {}
+    for field, param in fields.items():
+        try:
+            out[field] = param.validate(values[field])
+        except ParameterError as error:
+            text = str(error)
+            text = text[len(param.name):] if text.startswith(param.name) else ': ' + text
+            raise ParameterError(f'{owner}.{field}{text}') from None
+    return out
