@@ -12,6 +12,7 @@
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
   <exec_depend>fivebar_analysis</exec_depend>
+  <exec_depend>fivebar_parameters</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_daq</exec_depend>
   <exec_depend>fivebar_controller</exec_depend>
@@ -19,11 +20,10 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- rosbags (PyPI, no rosdep key): installed by scripts/setup.sh, see README -->
+  <exec_depend>python3-yaml</exec_depend>  <!-- launch/_common.py writes the override file -->
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- rosbags (bag reading in analyze_session) has no rosdep key: it comes from requirements.txt. -->
 
-  <test_depend>python3-yaml</test_depend>
   <test_depend>rcl_interfaces</test_depend>
   <test_depend>ament_index_python</test_depend>
   <test_depend>fivebar_testing</test_depend>

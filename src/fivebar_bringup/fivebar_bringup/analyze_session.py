@@ -38,6 +38,7 @@ from fivebar_bringup.bagio import SessionError
 from fivebar_analysis import metrics
 from fivebar_kinematics import rig
 from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_parameters.spec import plain
 
 #: Target changes smaller than this are not a new step (m, or rad for joint targets).
 TARGET_TOLERANCE = 1e-6
@@ -184,17 +185,15 @@ def analyze(session, rate=None, voltage_limit=rig.VOLTAGE_LIMIT, ss_window=None)
     return steps, rows
 
 
-def _plain(value):
-    """Return ``value`` as JSON-safe: NaN/inf → None, numpy scalars → Python numbers."""
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return v if math.isfinite(v) else None
+def _json_value(value):
+    """Return ``value`` as JSON-safe: numpy values as Python ones (spec.plain), NaN/inf → None."""
+    value = plain(value)
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_value(v) for v in value]
     return value
 
 
@@ -216,7 +215,7 @@ def write_json(session, rows, figures, path, rate):
         'bag': str(session.path), 'storage': session.storage,
         'counts': session.counts, 'nominal_rate_hz': rate,
         'warnings': list(session.warnings), 'figures': [str(f) for f in figures],
-        'columns': list(CSV_COLUMNS), 'steps': [_plain(r) for r in rows],
+        'columns': list(CSV_COLUMNS), 'steps': [_json_value(r) for r in rows],
     }
     with open(path, 'w', encoding='utf-8') as stream:
         json.dump(doc, stream, indent=2, allow_nan=False)

@@ -158,7 +158,8 @@ def test_two_steps_files_and_metrics(tmp_path, capsys, sim, storage):
     first, second = doc['steps']
     assert 0.0 < first['rise_time_s'] < STEP_S
     assert 0.0 < first['peak_voltage_v'] < rig.VOLTAGE_LIMIT and first['saturation_time_s'] == 0
-    assert second['peak_voltage_v'] == pytest.approx(rig.VOLTAGE_LIMIT)
+    # clamped at the torque limit (rig.TORQUE_LIMIT, 0.1 N·m: 9.135 V, below the ±9.5 V clamp)
+    assert second['peak_voltage_v'] == pytest.approx(float(rig.torque_to_volts(rig.TORQUE_LIMIT)))
     assert second['saturation_time_s'] > 0.0
     assert first['loop_rate_hz'] == pytest.approx(RATE, rel=1e-6)
     assert set(doc['figures']) == {str(out / n) for n in analyze_session.FIGURES}
