@@ -6,9 +6,13 @@ There is no ros2cli here, so each command is carried out the way the ``ros2`` ve
 and takes the given arguments; ``ros2 topic pub`` → the YAML is turned into the message (as
 ``set_message_fields`` does) and published with the verb's QoS (reliable, volatile, depth 10)
 to the running graph, and its effect is checked; ``ros2 service call`` → the service is called;
-``ros2 param set`` → the parameter is set on the node; ``ros2 bag record`` → the topics are the
-session topics that record_session records by default. ``make`` targets are checked against
-the Makefile; ``make demo``/``make test`` run in CI and in the demo.
+``ros2 param set`` → the parameter is set on the node (the value typed as the verb types it:
+YAML int, float, bool, string); ``ros2 param get``/``describe`` → the parameter is declared
+(a float one with its range); ``ros2 bag record`` → the topics are the session topics that
+record_session records by default; a ``--params-file`` given to ``ros2 run`` exists. A
+``ros2`` verb this test cannot carry out fails the test (so no README command goes unchecked).
+``make`` targets are checked against the Makefile; ``make demo``/``make test`` run in CI and
+in the demo. The graph's nodes load the shared rig file, as the README's session does.
 """
 
 import importlib
@@ -22,7 +26,7 @@ from fivebar_testing import harness as testing
 from fivebar_msgs.msg import ControllerState
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 import rclpy
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 import yaml
@@ -42,6 +46,7 @@ def _repo_root():
 
 
 ROOT = _repo_root()
+RIG_FILE = os.path.join(get_package_share_directory('fivebar_kinematics'), 'config', 'rig.yaml')
 TOPIC_PUB_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                            durability=QoSDurabilityPolicy.VOLATILE)
 
@@ -91,6 +96,17 @@ def message_class(type_name):
     return getattr(importlib.import_module(f'{package}.{kind}'), name)
 
 
+#: The ``ros2`` verbs this test carries out (see the module docstring).
+KNOWN_VERBS = (('run',), ('launch',), ('topic', 'pub'), ('service', 'call'), ('param', 'set'),
+               ('param', 'get'), ('param', 'describe'), ('bag', 'record'))
+
+
+def test_every_ros2_command_is_one_this_test_checks():
+    unknown = [c for c in COMMANDS if c.startswith('ros2 ')
+               and not any(shlex.split(c)[1:1 + len(v)] == list(v) for v in KNOWN_VERBS)]
+    assert not unknown, f'README commands test_readme.py cannot check: {unknown}'
+
+
 def test_readme_has_the_commands_a_user_needs():
     assert 'make demo' in COMMANDS and 'make test' in COMMANDS
     assert by_verb('ros2', 'run') and by_verb('ros2', 'topic', 'pub')
@@ -107,8 +123,11 @@ def test_make_targets_exist():
 
 @pytest.mark.parametrize('command', by_verb('ros2', 'run'))
 def test_ros2_run_executables_are_installed(command):
-    _, _, package, executable, *_ = shlex.split(command)
+    _, _, package, executable, *rest = shlex.split(command)
     assert os.access(testing.executable_path(package, executable), os.X_OK), command
+    for flag, value in zip(rest, rest[1:]):
+        if flag == '--params-file' and not value.startswith(('$', '<')):
+            assert os.path.isfile(os.path.join(ROOT, value)), (command, value)
 
 
 @pytest.mark.parametrize('command', by_verb('ros2', 'launch'))
@@ -135,9 +154,10 @@ def graph():
     procs = [testing.NodeProcess() for _ in range(3)]
     node = None
     try:
-        procs[0].start('fivebar_daq', 'fake_hardware_node')
-        procs[1].start('fivebar_kinematics', 'kinematics_node')
-        procs[2].start('fivebar_controller', 'pid_controller_node')
+        rig = ['--ros-args', '--params-file', RIG_FILE]  # the shared rig file, as the README
+        procs[0].start('fivebar_daq', 'fake_hardware_node', args=rig)
+        procs[1].start('fivebar_kinematics', 'kinematics_node', args=rig)
+        procs[2].start('fivebar_controller', 'pid_controller_node', args=rig)
         node = rclpy.create_node('readme_probe')
         states = []
         node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
@@ -198,6 +218,21 @@ def test_ros2_service_call_commands_answer(graph):
         node.destroy_client(client)
 
 
+def parameter_value(text):
+    """Return the ParameterValue ``ros2 param set`` sends for ``text`` (typed as YAML)."""
+    parsed = yaml.safe_load(text)
+    if isinstance(parsed, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=parsed)
+    if isinstance(parsed, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=parsed)
+    if isinstance(parsed, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=parsed)
+    if isinstance(parsed, list) and parsed and all(isinstance(v, float) for v in parsed):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                              double_array_value=parsed)
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=text)
+
+
 def test_ros2_param_set_commands_are_accepted(graph):
     node, _, _ = graph
     commands = by_verb('ros2', 'param', 'set')
@@ -205,12 +240,28 @@ def test_ros2_param_set_commands_are_accepted(graph):
     for command in commands:
         _, _, _, target, name, value = shlex.split(command)
         client = node.create_client(SetParameters, f'{target}/set_parameters')
-        parsed = yaml.safe_load(value)
-        if isinstance(parsed, float):
-            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=parsed)
-        else:
-            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(parsed))
-        request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        request = SetParameters.Request(parameters=[Parameter(name=name,
+                                                              value=parameter_value(value))])
         result = testing.call_service(node, client, request, timeout=10).results[0]
         assert result.successful, (command, result.reason)
         node.destroy_client(client)
+
+
+def test_ros2_param_get_and_describe_commands_name_declared_parameters(graph):
+    node, _, _ = graph
+    for command in by_verb('ros2', 'param', 'get') + by_verb('ros2', 'param', 'describe'):
+        _, _, verb, target, *names = shlex.split(command)
+        client = node.create_client(DescribeParameters, f'{target}/describe_parameters')
+        response = testing.call_service(node, client, DescribeParameters.Request(names=names),
+                                        timeout=10)
+        node.destroy_client(client)
+        for name, descriptor in zip(names, response.descriptors):
+            assert descriptor.type != ParameterType.PARAMETER_NOT_SET, (command, name)
+            if descriptor.type == ParameterType.PARAMETER_DOUBLE:
+                assert descriptor.floating_point_range, (command, name, 'no range')
+        if verb == 'get':
+            client = node.create_client(GetParameters, f'{target}/get_parameters')
+            values = testing.call_service(node, client, GetParameters.Request(names=names),
+                                          timeout=10).values
+            node.destroy_client(client)
+            assert all(v.type != ParameterType.PARAMETER_NOT_SET for v in values), command
