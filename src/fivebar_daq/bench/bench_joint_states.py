@@ -7,14 +7,19 @@ Starts the installed ``fake_hardware_node`` at each rate (separate runs, default
 messages, achieved rate, and the period jitter |Δt − 1/rate| (p50 / p99 / max) of the receive
 times and of the header stamps (taken by the node at each encoder read), plus the node's own
 overrun count from /diagnostics and the number of loop periods missing between consecutive
-stamps (skipped by overruns, or messages lost on the way). With ``--commands`` the bench also
-publishes an effort command stream at the loop rate, like a controller.
+stamps (skipped by overruns, or messages lost on the way), and the node process' CPU share
+over the measured window (user + system time, 100 % = one core). With ``--commands`` the bench
+also publishes an effort command stream at the loop rate, like a controller; with
+``--events-executor`` the node spins rclpy's experimental EventsExecutor.
+
+The figures go to the package README's benchmark table, with the date and the machine.
 
 Run after building (source env.sh):  python src/fivebar_daq/bench/bench_joint_states.py
 Network: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID of its own.
 """
 
 import argparse
+import os
 import sys
 import threading
 import time
@@ -34,7 +39,14 @@ def _stats(times, period):
             'max': float(jitter.max()) * 1e3}
 
 
-def run_one(rate_hz, duration, warmup, commands, testing, priority=0):
+def _cpu_seconds(pid):
+    """Return the user + system CPU time (s) of process ``pid`` so far (Linux /proc)."""
+    with open(f'/proc/{pid}/stat') as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def run_one(rate_hz, duration, warmup, commands, testing, priority=0, events=False):
     """Run the node at ``rate_hz``; return a dict of figures."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -83,7 +95,7 @@ def run_one(rate_hz, duration, warmup, commands, testing, priority=0):
     with testing.NodeProcess() as proc:
         proc.start('fivebar_daq', 'fake_hardware_node',
                    params={'rate_hz': float(rate_hz), 'diagnostics_period': 1.0,
-                           'realtime_priority': int(priority)})
+                           'realtime_priority': int(priority), 'events_executor': events})
         first = []
         node.create_subscription(JointState, '/joint_states', first.append, 10)
         deadline = time.monotonic() + 30.0
@@ -98,11 +110,13 @@ def run_one(rate_hz, duration, warmup, commands, testing, priority=0):
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         overruns0 = int(diags.get('overruns', 0))
+        cpu0, t0 = _cpu_seconds(proc.pid), time.monotonic()
         recording.set()
         end = time.monotonic() + duration
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         recording.clear()
+        result['cpu'] = 100.0 * (_cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
         end = time.monotonic() + 1.2  # one more diagnostics message
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
@@ -133,17 +147,22 @@ def main(argv=None):
                         help='also publish an effort command stream at the loop rate')
     parser.add_argument('--realtime-priority', type=int, default=50,
                         help='realtime_priority parameter of the node (0: normal scheduling)')
+    parser.add_argument('--events-executor', action='store_true',
+                        help="events_executor: true (rclpy's experimental EventsExecutor)")
     args = parser.parse_args(argv)
 
     from fivebar_testing import harness as testing
     domain = testing.setup_test_domain()  # LOCALHOST + a free ROS_DOMAIN_ID of our own
     print(f'fake_hardware_node /joint_states, {args.duration:g} s per run, ROS_DOMAIN_ID '
           f'{domain}, commands {"on" if args.commands else "off"}, realtime_priority '
-          f'{args.realtime_priority}')
+          f'{args.realtime_priority}, executor '
+          f'{"EventsExecutor" if args.events_executor else "SingleThreadedExecutor"}; '
+          f'{time.strftime("%Y-%m-%d")}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}')
     rows = [run_one(rate, args.duration, args.warmup, args.commands, testing,
-                    args.realtime_priority) for rate in args.rates]
+                    args.realtime_priority, args.events_executor) for rate in args.rates]
     header = (f'{"target Hz":>9} {"msgs":>6} {"rate Hz":>8} | {"recv jitter p50/p99/max ms":>27} '
-              f'| {"stamp jitter p50/p99/max ms":>28} | {"overruns":>8} | {"missing":>7}')
+              f'| {"stamp jitter p50/p99/max ms":>28} | {"overruns":>8} | {"missing":>7} | '
+              f'{"node cpu":>8}')
     print(header)
     print('-' * len(header))
     for row in rows:
@@ -152,7 +171,7 @@ def main(argv=None):
         rate = row['recv']['rate'] if row['recv'] else 0.0
         print(f'{row["rate_hz"]:>9g} {row["messages"]:>6d} {rate:>8.2f} | '
               f'{fmt(row["recv"]):>27} | {fmt(row["stamp"]):>28} | {row["overruns"]:>8d} | '
-              f'{row["missing"]:>7d}')
+              f'{row["missing"]:>7d} | {row["cpu"]:>7.0f}%')
     return 0
 
 

@@ -34,8 +34,9 @@ try:
     from fivebar_daq.sim_hardware import SimulatedHardware
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
-    sys.path.insert(0, os.path.join(here, '..'))
-    sys.path.insert(0, os.path.join(here, '..', '..', 'fivebar_kinematics'))
+    for package in ('fivebar_daq', 'fivebar_dynamics', 'fivebar_kinematics',
+                    'fivebar_parameters'):
+        sys.path.insert(0, os.path.join(here, '..', '..', package))
     from fivebar_dynamics.plant import FiveBarPlant, PlantParams
     from fivebar_daq.sim_hardware import SimulatedHardware
 from fivebar_kinematics import rig

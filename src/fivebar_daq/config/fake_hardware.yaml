@@ -19,7 +19,7 @@
     realtime_priority: 50  # SCHED_FIFO priority of the I/O thread (as ros2_control; falls back with a warning without CAP_SYS_NICE / rtprio); 0: normal scheduling (read on configure) range [0, 99]
     pulses_per_rev: 9750  # encoder pulses per revolution (X4 decoding: 4 counts per pulse) (read on configure) range [1, 1e+07]
     initial_angle_deg: 90.0  # what the encoder counters read at start (the device is placed there by hand) (read on configure) [deg] range [-360, 360]
-    seed: 0  # seeds the encoder noise and the plant torque noise: same seed, same run (read on configure) range [0, 2.14748e+09]
+    seed: 0  # seeds the encoder noise and the plant torque noise: same seed, same run (read on configure) range [0, 1e+09]
     noise: 0.0  # standard deviation of Gaussian noise on each encoder reading (read on configure) [rad] range [0, 0.1]
     io_delay: 0  # I/O periods from a voltage write to the amplifier output (read on configure) range [0, 100]
     sim_clock: realtime  # realtime: the plant advances by the elapsed wall time at each read, as the rig does when a cycle is late; lockstep: one period per read (deterministic, for studies) (read on configure) one of realtime, lockstep

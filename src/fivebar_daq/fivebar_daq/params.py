@@ -129,7 +129,7 @@ DAQ_NODE_SPEC = LOOP_SPEC + _on_configure(Spec((
 #: fake_hardware_node: the simulated device (SimulatedHardwareConfig's node-facing fields).
 SIM_DEVICE_SPEC = _on_configure(Spec((
     Param('seed', 0, 'seeds the encoder noise and the plant torque noise: same seed, same run',
-          min=0, max=2 ** 31 - 1),
+          min=0, max=1_000_000_000),
     Param('noise', 0.0, 'standard deviation of Gaussian noise on each encoder reading',
           unit='rad', min=0.0, max=0.1),
     Param('io_delay', 0, 'I/O periods from a voltage write to the amplifier output', min=0,

@@ -21,7 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from fivebar_daq.daq_node import Backend, HardwareNode, simulated_backend
 from fivebar_daq.hardware import HardwareError, HardwareInterface
 from fivebar_daq.params import (DAQ_NODE_SPEC, DAQ_YAML_HEADER, FAKE_HARDWARE_SPEC,
-                                FAKE_HARDWARE_YAML_HEADER, LOOP_SPEC)
+                                FAKE_HARDWARE_YAML_HEADER, LOOP_SPEC, SIM_DEVICE_SPEC)
 from fivebar_kinematics import rig
 from fivebar_kinematics.params import RIG_SPEC
 from fivebar_parameters.ros import RigConsensus
@@ -440,3 +440,10 @@ def test_config_files_are_generated_from_the_specs(filename, spec, header):
         f'{filename} differs from its spec: regenerate it with python3 -c "from '
         f'fivebar_daq import params; print(params.<SPEC>.yaml(params.<HEADER>), end=\'\')"')
     assert not set(spec.names) & set(RIG_SPEC.names)  # the rig values live in rig.yaml
+
+
+def test_readme_parameter_tables_are_the_specs():
+    with open(os.path.join(CONFIG_DIR, '..', 'README.md'), encoding='utf-8') as stream:
+        readme = stream.read()
+    for spec in (DAQ_NODE_SPEC, SIM_DEVICE_SPEC):
+        assert spec.markdown() in readme, 'regenerate the table with <SPEC>.markdown()'

@@ -4,7 +4,8 @@ Process tests of the installed ``fake_hardware_node``.
 Each test starts the node with the harness (own ROS domain, own session), waits until the first
 /joint_states arrives, talks to it from an in-process rclpy client and stops it. The simulated
 device is the backend, so these are also the end-to-end tests of the node's topics, services,
-lifecycle, watchdog and signal handling. Timing is checked loosely (±10 % over 2 s); the jitter
+lifecycle, watchdog, parameters (as ``ros2 param`` sees them) and signal handling. Timing is
+checked loosely (±10 % over 2 s); the jitter
 figures come from bench/bench_joint_states.py.
 """
 
@@ -22,6 +23,8 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 import numpy as np
 import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, SetParameters
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
@@ -343,3 +346,58 @@ def test_events_executor_option(client):
         client.stop_stream()
         assert testing.wait_for(lambda: list(client.last().effort) == [0.0, 0.0], 2.0)
         assert OUTPUTS_SAFE in proc.log(), proc.log()
+
+
+# --------------------------------------------------------------------------- parameters
+
+def _parameter(name, **value):
+    """Return an rcl_interfaces Parameter; ``value``: e.g. double_value=1.0 (none: NOT_SET)."""
+    kinds = {'double_value': ParameterType.PARAMETER_DOUBLE,
+             'string_value': ParameterType.PARAMETER_STRING}
+    kind = kinds[next(iter(value))] if value else ParameterType.PARAMETER_NOT_SET
+    return Parameter(name=name, value=ParameterValue(type=kind, **value))
+
+
+def test_parameters_through_the_ros_services(client, fake_node):
+    """What ``ros2 param describe / set`` see: ranges, refusals with the reason, runtime limit."""
+    describe = client.node.create_client(DescribeParameters, f'/{NODE}/describe_parameters')
+    set_parameters = client.node.create_client(SetParameters, f'/{NODE}/set_parameters')
+    try:
+        request = DescribeParameters.Request(names=['rate_hz', 'diagnostics_period',
+                                                    'plant.gravity', 'io_delay'])
+        rate, period, gravity, delay = client.call(describe, request).descriptors
+        assert (rate.floating_point_range[0].from_value,
+                rate.floating_point_range[0].to_value) == (1.0, 5000.0)
+        assert 'read on configure' in rate.description
+        assert (period.floating_point_range[0].from_value,
+                period.floating_point_range[0].to_value) == (0.05, 60.0)
+        assert gravity.floating_point_range[0].to_value == 30.0
+        assert delay.integer_range[0].to_value == 100
+
+        def set_one(parameter):
+            request = SetParameters.Request(parameters=[parameter])
+            (result,) = client.call(set_parameters, request).results
+            return result
+
+        for parameter, fragment in [
+                (_parameter('diagnostics_period', double_value=1000.0), 'range'),
+                (_parameter('diagnostics_period', string_value='abc'), 'type'),
+                (_parameter('diagnostics_period'), 'undeclared'),
+                (_parameter('command_timeout', double_value=100.0), 'range'),
+                (_parameter('rate_hz', double_value=100.0), 'configure'),  # while active
+                (_parameter('torque_limit', double_value=0.5), 'clamp'),
+                (_parameter('volts_per_nm', double_value=50.0), 'read-only')]:
+            result = set_one(parameter)
+            assert not result.successful and fragment in result.reason, (parameter, result)
+        assert fake_node.alive()
+        # the runtime torque limit reaches the loop at once
+        assert set_one(_parameter('torque_limit', double_value=0.02)).successful
+        client.stream([0.05, -0.05])
+        assert effort_is(client, [0.02, -0.02]), fake_node.log()
+        assert testing.wait_for(
+            lambda: client.diagnostic_values().get('torque_limit_nm') == '0.02', 3.0), \
+            client.diagnostic_values()
+        assert client.diagnostic_values().get('rig_mismatch') == ''
+    finally:
+        client.node.destroy_client(describe)
+        client.node.destroy_client(set_parameters)

@@ -6,10 +6,13 @@ import time
 
 from fivebar_daq.command import CommandError, CommandSlot, parse_effort_command
 from fivebar_daq.hardware import HardwareError, HardwareInterface
-from fivebar_daq.io_loop import (DEFAULT_TORQUE_LIMIT, IoCore, IoThread, PeriodStats,
+from fivebar_daq.io_loop import (DEFAULT_COMMAND_TIMEOUT, DEFAULT_TORQUE_LIMIT,
+                                 DEFAULT_VELOCITY_CUTOFF_HZ, IoCore, IoThread, PeriodStats,
                                  VelocityFilter)
+from fivebar_daq.params import LOOP_SPEC
 from fivebar_daq.watchdog import Watchdog
 from fivebar_kinematics import rig
+from fivebar_kinematics.params import RIG_SPEC
 import numpy as np
 import pytest
 
@@ -187,6 +190,19 @@ def test_default_torque_limit_below_clamp_and_excess_rejected():
     sample = core.cycle()
     np.testing.assert_allclose(sample.effort, [DEFAULT_TORQUE_LIMIT, -DEFAULT_TORQUE_LIMIT])
     assert np.all(np.abs(hw.volt_writes[-1]) < rig.VOLTAGE_LIMIT)
+
+
+def test_core_defaults_and_rate_bound_are_the_node_spec():
+    """The core's defaults are the nodes' (one place); it accepts every rate the node does."""
+    spec = RIG_SPEC + LOOP_SPEC
+    assert (DEFAULT_TORQUE_LIMIT, DEFAULT_COMMAND_TIMEOUT, DEFAULT_VELOCITY_CUTOFF_HZ) == (
+        spec['torque_limit'].default, spec['command_timeout'].default,
+        spec['velocity_filter_cutoff_hz'].default)
+    rate = spec['rate_hz']
+    for hz in (rate.min, rate.default, rate.max):
+        assert IoCore(RecordingHardware(), rate_hz=hz).rate_hz == hz
+    with pytest.raises(ValueError, match='rate_hz'):
+        IoCore(RecordingHardware(), rate_hz=rate.max * 1.01)
 
 
 # ------------------------------------------------------------------ watchdog

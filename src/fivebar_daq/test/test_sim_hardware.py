@@ -3,9 +3,11 @@
 import math
 
 from fivebar_daq.hardware import HardwareError, HardwareInterface
-from fivebar_dynamics.plant import PlantParams
+from fivebar_daq.params import FAKE_HARDWARE_SPEC
 from fivebar_daq.sim_hardware import SimulatedHardware, SimulatedHardwareConfig
+from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
+from fivebar_kinematics.params import RIG_SPEC
 import numpy as np
 import pytest
 
@@ -284,3 +286,33 @@ def test_realtime_clock_advances_by_elapsed_time():
 def test_clock_must_be_known():
     with pytest.raises(ValueError, match='clock'):
         SimulatedHardwareConfig(clock='wall')
+
+
+def test_config_rules_and_defaults_are_the_node_spec():
+    # one place per rule: the config refuses what fake_hardware_node's parameter refuses
+    for bad, field in [({'position_noise': 1.0}, 'position_noise'),
+                       ({'io_delay': 101}, 'io_delay'), ({'rate_hz': 6000.0}, 'rate_hz'),
+                       ({'voltage_limit': 11.0}, 'voltage_limit'), ({'seed': -1}, 'seed'),
+                       ({'clock': 'wall'}, 'clock')]:
+        with pytest.raises(ValueError, match=f'SimulatedHardwareConfig.{field}'):
+            SimulatedHardwareConfig(**bad)
+    # and one place per default
+    cfg = SimulatedHardwareConfig()
+    defaults = FAKE_HARDWARE_SPEC.defaults()
+    assert (cfg.rate_hz, cfg.io_delay, cfg.position_noise, cfg.seed, cfg.quantize) == (
+        defaults['rate_hz'], defaults['io_delay'], defaults['noise'], defaults['seed'],
+        defaults['quantize'])
+    assert cfg.initial_angles == defaults['initial_angles'] == rig.HOME_ANGLES
+    assert cfg.clock == 'lockstep' and defaults['sim_clock'] == 'realtime'  # library vs node
+
+
+def test_config_from_the_node_parameters():
+    values = (RIG_SPEC + FAKE_HARDWARE_SPEC).validate({
+        'l2': 0.13, 'noise': 1e-4, 'io_delay': 1, 'pulses_per_rev': 1000,
+        'sim_clock': 'lockstep', 'plant.coulomb_friction': [1e-3, 1e-3],
+        'initial_angles': [1.5, 1.6]})
+    cfg = SimulatedHardwareConfig.from_parameters(values)
+    assert cfg.geometry.l2 == 0.13 and cfg.counts_per_rev == 4000
+    assert (cfg.position_noise, cfg.io_delay, cfg.clock) == (1e-4, 1, 'lockstep')
+    assert cfg.plant.coulomb_friction == (1e-3, 1e-3) and cfg.initial_angles == (1.5, 1.6)
+    assert cfg.plant.gravity_direction is None  # [0, 0]: the rig lies flat
