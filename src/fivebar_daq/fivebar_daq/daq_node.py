@@ -8,8 +8,8 @@ so a controller cannot tell them apart.
 
 Lifecycle (like a ros2_control hardware component):
 
-- configure: read the parameters, create the backend, ``configure()`` it (create the tasks). A
-  `HardwareError` (e.g. no NI-DAQmx driver) or a bad parameter logs ONE line and fails.
+- configure: take the (already validated) parameters, create the backend, ``configure()`` it
+  (create the tasks). A `HardwareError` (e.g. no NI-DAQmx driver) logs ONE line and fails.
 - activate: ``start()``, 0 V on both outputs, enable high (unless e-stopped), start the I/O thread.
 - deactivate: stop the I/O thread, 0 V, enable low; publish a last /joint_states with the applied
   (zero) effort.
@@ -175,8 +175,9 @@ class HardwareNode(LifecycleNode):
         self._configure_time = frozenset(
             p.name for p in spec if not p.read_only and p.name not in RUNTIME_PARAMETERS)
         try:
-            self._params = SpecParameters(self, spec, validate=self._check_change,
-                                          apply=self._apply_change)
+            #: the node's parameters (``.values``: validated and normalised; ``[name]``)
+            self.parameters = SpecParameters(self, spec, validate=self._check_change,
+                                             apply=self._apply_change)
         except ParameterError:
             self.destroy_node()
             raise
@@ -196,20 +197,15 @@ class HardwareNode(LifecycleNode):
         # no guard conditions). The outputs are already safe when a fault is flagged.
         self._fault_timer = self.create_timer(FAULT_POLL_PERIOD,
                                               self._guard(self._on_fault_signal))
-        self._diag_timer = self.create_timer(self._params['diagnostics_period'],
+        self._diag_timer = self.create_timer(self.parameters['diagnostics_period'],
                                              self._guard(self._publish_diagnostics))
         self.get_logger().info(
             f'{self.get_name()} ({backend.kind} backend) created; '
-            f'autostart={self._params["autostart"]}')
+            f'autostart={self.parameters["autostart"]}')
 
     # ------------------------------------------------------------------ parameters
-    @property
-    def parameters(self) -> dict:
-        """Return the node's current (validated, normalised) parameter values."""
-        return dict(self._params.values)
-
     def _rig_values(self) -> dict:
-        return {name: self._params[name] for name in RIG_SPEC.names}
+        return {name: self.parameters[name] for name in RIG_SPEC.names}
 
     def _check_change(self, changes: dict, values: dict) -> None:
         """Refuse a change of a parameter read on configure while the node is configured."""
@@ -302,7 +298,7 @@ class HardwareNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Create the backend from the parameters and configure it (one error line on failure)."""
         hw = None
-        values = self._params.values
+        values = self.parameters.values
         try:
             hw = self.backend.create(values)
             core = IoCore(hw, rate_hz=values['rate_hz'], torque_limit=values['torque_limit'],
