@@ -3,7 +3,7 @@
 <package format="3">
   <name>fivebar_controller</name>
   <version>0.1.0</version>
-  <description>Joint-space PID, trajectories and Cartesian force rendering for the five-bar device, with the pid_controller_node, force_controller_node and the gain_study tool.</description>
+  <description>Joint-space PID, trajectories and Cartesian force rendering for the five-bar device (the control core, its parameter specs), with the lifecycle pid_controller_node and force_controller_node and the in-process haptic_loop_node.</description>
   <maintainer email="fivebar@example.com">fivebar developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,12 +14,14 @@
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_daq</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-yaml</test_depend>
 
   <test_depend>fivebar_testing</test_depend>
   <test_depend>ament_flake8</test_depend>

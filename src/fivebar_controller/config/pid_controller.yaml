@@ -1,60 +1,67 @@
-# Parameters of fivebar_controller's pid_controller_node (and force_controller_node), with their
-# defaults. Units: SI, radians.
-#   ros2 run fivebar_controller pid_controller_node --ros-args --params-file <this file>
-# Gains, limits, mode and approach can be changed at runtime (`ros2 param set`); a bad value is
-# refused with its reason and changes nothing. Geometry is read at start (same names and
-# defaults as kinematics_node; fivebar_kinematics/config/kinematics.yaml).
+# Parameters of fivebar_controller's pid_controller_node and force_controller_node (generated
+# from fivebar_controller.params.CONTROLLER_SPEC; a test checks it), with their defaults, units
+# and ranges. The shared rig values (geometry, volts_per_nm, voltage_limit, torque_limit) are in
+# fivebar_kinematics/config/rig.yaml: load that first, then this file or your overrides:
+#   ros2 run fivebar_controller pid_controller_node --ros-args --params-file <rig.yaml> \
+#       --params-file <this file>
+# Everything but plant.* and autostart can be changed at runtime (`ros2 param set`); a value
+# outside its range, or a haptic effect outside the passivity bound, is refused with the reason
+# and changes nothing. This file sets mode: position; force_controller_node starts in force
+# only when no file sets mode.
 /**:
   ros__parameters:
-    # The thesis' gains (chapter 3, App. C).
-    kp: 0.06                       # N·m/rad
-    ki: 0.04                       # N·m/(rad·s)
-    kd: 0.01                       # N·m·s/rad
-    # Beyond the thesis (thesis_exact.yaml switches these back to the thesis' law).
-    derivative_on: measurement     # error (thesis) | measurement (no kick on target jumps)
-    derivative_filter_tau: 0.0     # s; first-order filter on the derivative, 0 = off
-    anti_windup: conditional       # none (thesis) | conditional | back_calculation
-    kaw: 10.0                      # 1/s; back-calculation tracking gain
-    integral_limit: .inf           # rad·s
-    torque_limit: 0.10399562123700054  # N·m; 9.5 V / 91.35 V/(N·m), may only be lowered
-    # mode: idle | position | force; not set here: pid_controller_node starts in position,
-    # force_controller_node in force (same node; switch at runtime with a torque cross-fade)
-    switch_time: 0.1               # s; torque cross-fade when the mode changes
-    approach: step                 # step (thesis) | min_jerk (straight path, speed limit)
-    approach_speed: 0.05           # m/s; peak speed of the min_jerk approach
-    max_state_age: 0.1             # s; older joint states get zero torque
-    ik_service: fivebar/inverse_kinematics  # relative: follows the node namespace
-    ik_timeout: 2.0                # s
-    # ---- Force mode (force_controller_node, or mode: force): tau = J^T (F_command + F_haptic)
-    # Haptic effects, changeable at runtime. A stiffness/damping pair outside the sampled-data
-    # passivity bound for control_rate_hz is refused with the reason (docs/stability.md); so is
-    # a malformed value. Every stored pair is checked, enabled or not. The defaults sit at about
-    # half the bound at 200 Hz; all effects start disabled (force mode starts transparent).
-    spring.enabled: false
-    spring.anchor: [0.04, 0.16]          # m, fivebar_base
-    spring.stiffness: 3.0                # N/m   (bound at 200 Hz with 0.01 N·s/m: 7.5 N/m)
-    spring.damping: 0.01                 # N·s/m
-    # wall: half-plane; free space is normal·p >= offset
-    wall.enabled: false
-    wall.normal: [0.0, 1.0]              # points into free space (normalised)
-    wall.offset: 0.17                    # m
-    wall.stiffness: 8.0                  # N/m   (bound at 200 Hz with 0.02 N·s/m: 15.7 N/m)
-    wall.damping: 0.02                   # N·s/m, in contact only; the wall never pulls
-    # boundary: soft wall a margin inside the reachable workspace
-    boundary.enabled: false
-    boundary.margin: 0.002               # m; the 90°/90° home is only 2.8 mm inside the reach
-    boundary.stiffness: 3.0              # N/m
-    boundary.damping: 0.01               # N·s/m
-    viscous.damping: 0.0                 # N·s/m; F = -B·v everywhere, 0 = off
-    # feed-forward from the plant.* model, gains 0..1
-    compensation.gravity: 0.0            # (the flat rig has none: plant.gravity_direction [0, 0])
-    compensation.friction: 0.0           # k_f; the passivity check uses (1 - k_f)·b
-    singularity_policy: scale      # scale (fade to 0 inside the flagged zone) | refuse
-    # What the passivity check assumes about the loop (set control_rate_hz to the DAQ's
-    # rate_hz; the node warns when the measured joint-state rate is lower).
-    control_rate_hz: 200.0         # Hz
-    passivity.delay_samples: 1           # the DAQ writes the answer to the previous sample
-    passivity.velocity_cutoff_hz: 20.0   # the DAQ's velocity_filter_cutoff_hz
-    passivity.wall_depth: 0.03           # m; band behind a wall over which its damping is taken
-    # The device model (read at start): plant.<name> as for fake_hardware_node, e.g.
-    # plant.viscous_friction: [0.0008, 0.0008]   # N·m·s/rad, the damping walls rely on
+    kp: 0.06  # proportional gain [N·m/rad] range [0, 100]
+    ki: 0.04  # integral gain [N·m/(rad·s)] range [0, 1000]
+    kd: 0.01  # derivative gain [N·m·s/rad] range [0, 10]
+    derivative_on: measurement  # derivative source (error: the thesis; measurement: no kick when the target jumps) one of error, measurement
+    derivative_filter_tau: 0.0  # first-order derivative filter time constant, 0: off [s] range [0, 1]
+    anti_windup: conditional  # anti-windup (none: the thesis) one of none, conditional, back_calculation
+    kaw: 10.0  # back-calculation tracking gain (0.1 s time constant) [1/s] range [0, 10000]
+    integral_limit: 1000.0  # bound on |integral of the error|; the default never binds (the whole joint range for a whole 20 s run is 126 rad·s; the thesis has no bound) but keeps the integral finite [rad·s] range [0, 10000]
+    mode: position  # control mode; switching at runtime cross-fades the torque (force_controller_node starts in force) one of idle, position, force
+    switch_time: 0.1  # torque cross-fade time when the mode changes [s] range [0, 10]
+    approach: step  # how a Cartesian target is reached (step: the thesis; min_jerk: straight path with a speed limit) one of step, min_jerk
+    approach_speed: 0.05  # peak end-effector speed of the min_jerk approach [m/s] range [0.001, 1]
+    max_state_age: 0.1  # joint states older than this get zero torque [s] range [0.001, 1]
+    autostart: true  # walk the lifecycle to active at start (false: configure and activate through the lifecycle services) (read at start only)
+    spring.enabled: false  # Cartesian spring-damper to spring.anchor on/off
+    spring.anchor: [0.04, 0.16]  # spring anchor point [x, y] (fivebar_base) [m] range [-2, 2]
+    spring.stiffness: 3.0  # spring stiffness [N/m] range [0, 10000]
+    spring.damping: 0.01  # spring damping [N·s/m] range [0, 100]
+    wall.enabled: false  # virtual wall (half-plane) on/off
+    wall.normal: [0.0, 1.0]  # wall normal [x, y] pointing into free space (normalised; nonzero) range [-1000, 1000]
+    wall.offset: 0.17  # wall surface: free space is normal·p >= offset [m] range [-2, 2]
+    wall.stiffness: 8.0  # wall stiffness [N/m] range [0, 10000]
+    wall.damping: 0.02  # wall damping, in contact only [N·s/m] range [0, 100]
+    boundary.enabled: false  # soft wall a margin inside the reachable workspace on/off
+    boundary.margin: 0.002  # boundary band width; home is 2.8 mm inside the reach [m] range [0, 0.1]
+    boundary.stiffness: 3.0  # boundary stiffness [N/m] range [0, 10000]
+    boundary.damping: 0.01  # boundary damping [N·s/m] range [0, 100]
+    viscous.damping: 0.0  # viscous field F = -B·v everywhere, 0: off [N·s/m] range [0, 100]
+    compensation.gravity: 0.0  # gravity feed-forward gain (plant.* model) range [0, 1]
+    compensation.friction: 0.0  # friction feed-forward gain (plant.* model); removes that share of the damping walls rely on range [0, 1]
+    singularity_policy: scale  # near a singularity (scale: fade to 0 inside the flagged zone; refuse: zero torque there) one of scale, refuse
+    control_rate_hz: 200.0  # loop rate the passivity check assumes (set it to the DAQ's rate_hz) [Hz] range [1, 10000]
+    passivity.delay_samples: 1  # periods of delay the passivity check assumes (1 across processes, 0 in-process) range [0, 10]
+    passivity.velocity_cutoff_hz: 20.0  # velocity filter cutoff the check assumes (the DAQ's velocity_filter_cutoff_hz) [Hz] range [0.1, 5000]
+    passivity.wall_depth: 0.03  # band behind a wall over which its damping is taken [m] range [0, 0.5]
+    plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) [kg] range [0.0001, 5] (read at start only)
+    plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) [m] range [0, 1] (read at start only)
+    plant.link_inertia: [1.4e-05, 9.6e-06, 9.6e-06, 1.4e-05]  # link inertia about the centre of mass (links 1..4) [kg·m²] range [0, 0.1] (read at start only)
+    plant.rotor_inertia: [5.0e-06, 5.0e-06]  # rotor and hub inertia (direct drive) (theta1, theta2) [kg·m²] range [0, 0.01] (read at start only)
+    plant.end_effector_mass: 0.005  # point mass at the end-effector (handle) [kg] range [0, 5] (read at start only)
+    plant.viscous_friction: [0.0008, 0.0008]  # viscous friction (theta1, theta2) [N·m·s/rad] range [0, 1] (read at start only)
+    plant.coulomb_friction: [0.0015, 0.0015]  # kinetic Coulomb friction (theta1, theta2) [N·m] range [0, 1] (read at start only)
+    plant.static_friction: [0.0017, 0.0017]  # breakaway friction, >= coulomb_friction (theta1, theta2) [N·m] range [0, 1] (read at start only)
+    plant.stick_velocity: 0.001  # Karnopp stick band [rad/s] range [0, 1] (read at start only)
+    plant.gravity_direction: [0.0, 0.0]  # in-plane direction of gravity, [0, 0]: none (flat rig); [0, -1]: standing up range [-1000, 1000] (read at start only)
+    plant.gravity: 9.81  # magnitude of gravity [m/s²] range [0, 30] (read at start only)
+    plant.stop_stiffness: 50.0  # joint-limit stop stiffness [N·m/rad] range [0, 10000] (read at start only)
+    plant.stop_damping: 0.1  # joint-limit stop damping [N·m·s/rad] range [0, 100] (read at start only)
+    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this [m] range [0, 0.1] (read at start only)
+    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this [m] range [0, 0.1] (read at start only)
+    plant.elbow_stop_stiffness: 3000.0  # elbow guard stiffness [N/m] range [0, 1e+06] (read at start only)
+    plant.elbow_stop_damping: 8.0  # elbow guard damping [N·s/m] range [0, 1000] (read at start only)
+    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios range [0.0001, 0.99] (read at start only)
+    plant.substep_hz: 4000.0  # fixed physics rate [Hz] range [2000, 100000] (read at start only)
+    plant.torque_noise: 0.0  # std of a Gaussian disturbance torque per joint and substep [N·m] range [0, 1] (read at start only)

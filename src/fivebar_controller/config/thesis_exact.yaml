@@ -1,5 +1,7 @@
-# The thesis' control law exactly (App. C): derivative of the error, no filter, no anti-windup,
-# a step to the target. Load after pid_controller.yaml to reproduce the thesis' runs.
+# The thesis' control law exactly (App. C): the thesis' gains, derivative of the error, no
+# filter, no anti-windup, a step to the target. An override file: load it after
+# pid_controller.yaml (or alone: every other parameter keeps its default) to reproduce the
+# thesis' runs. (The integral limit's default, finite, never binds in such a run.)
 /**:
   ros__parameters:
     kp: 0.06

@@ -35,7 +35,7 @@ limit. :meth:`ForceController.feedforward` builds the bias from any object with
 :class:`FrictionModel` from its parameters), or from callables.
 
 One cycle, as a node runs it on every joint state (kinematics evaluated once, in plain floats
-by :class:`PointKinematics`, which the tests check against the library)::
+by the library's scalar path ``FiveBarKinematics.point``)::
 
     sample, why = controller.sample(theta, theta_dot)          # None + reason if bad
     rendered = scene.render(sample.position, sample.velocity)  # haptics.HapticScene
@@ -50,8 +50,10 @@ import numpy as np
 
 from fivebar_kinematics.rig import TORQUE_LIMIT
 
-#: Accepted values of ``singularity_policy``.
-SINGULARITY_POLICIES = ('scale', 'refuse')
+from .params import SINGULARITY_POLICIES
+
+__all__ = ['ForceController', 'ForceOutput', 'FrictionModel', 'KinematicSample',
+           'SINGULARITY_POLICIES', 'singularity_scale']
 
 _ZERO2 = np.zeros(2)
 _ZERO2.setflags(write=False)
@@ -125,33 +127,6 @@ class KinematicSample:
         return np.array(self.jacobian).reshape(2, 2)
 
 
-class PointKinematics:
-    """
-    Scalar fast path of the kinematics library for one configuration (pure ``math``).
-
-    The library's array functions cost tens of µs per single configuration (numpy overhead);
-    a 1 kHz haptic loop needs forward kinematics, the Jacobian and the singularity measures of
-    one θ per message. This is the library's scalar path (``FiveBarKinematics.point``, the
-    same closed forms with floats); the tests check it against the array functions to 1e-12
-    over the workspace. :meth:`evaluate` returns None where the mechanism does not assemble.
-    """
-
-    def __init__(self, kinematics):
-        """Bind to a :class:`FiveBarKinematics`."""
-        self.kinematics = kinematics
-
-    def evaluate(self, t1, t2):
-        """
-        Return (x, y, J, measures) for motor angles t1, t2 (rad), or None if unassembled.
-
-        ``J`` is the tuple (j00, j01, j10, j11) of d(x, y)/d(θ1, θ2) (m/rad); ``measures`` is
-        (left, right, distal) |sin| as in ``FiveBarKinematics.singularity_measures``. The
-        library's scalar path :meth:`FiveBarKinematics.point` does the work.
-        """
-        result = self.kinematics.point(t1, t2)
-        return None if result is None else result[:4]
-
-
 class FrictionModel:
     """
     Joint friction for feed-forward compensation: τ_f = b·q̇ + f_c·tanh(q̇/v_s) (N·m).
@@ -222,7 +197,7 @@ class ForceController:
 
     ``kinematics``: a :class:`fivebar_kinematics.kinematics.FiveBarKinematics`.
     ``torque_limit`` (N·m): positive finite, one number or one per joint; default
-    ``rig.TORQUE_LIMIT`` (9.5 V / 91.35 V/(N·m)). ``singularity_policy``: ``'scale'`` (default)
+    ``rig.TORQUE_LIMIT``. ``singularity_policy``: ``'scale'`` (default)
     or ``'refuse'``. ``compensation``: optional object with ``gravity_torque(q)`` and/or
     ``friction_torque(qd)`` used by :meth:`feedforward`; ``gravity_gain``/``friction_gain``
     (finite, ≥ 0) weight the two terms (an under-compensating friction gain < 1 keeps some of
@@ -235,7 +210,7 @@ class ForceController:
         self.kinematics = kinematics
         self._limit = self._check_limit(torque_limit)
         self._lim = (float(self._limit[0]), float(self._limit[1]))
-        self._point = PointKinematics(kinematics)
+        self._point = kinematics.point
         self._policy = self._check_policy(singularity_policy)
         self._compensation = None
         self._gravity_fn = None
@@ -371,12 +346,12 @@ class ForceController:
             if qd is None:
                 return None, why
         t1, t2 = float(q[0]), float(q[1])
-        result = self._point.evaluate(t1, t2)
+        result = self._point(t1, t2)
         if result is None or result[2] is None:
             return None, ('the mechanism does not assemble at theta = '
                           f'{np.degrees(q).round(3).tolist()} deg' if result is None else
                           'distal links exactly collinear: the Jacobian does not exist')
-        x, y, jac, measures = result
+        x, y, jac, measures = result[:4]
         if qd is None:
             vel = None
         else:

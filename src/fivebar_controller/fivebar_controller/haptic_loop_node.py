@@ -1,15 +1,18 @@
 """
 haptic_loop_node: the DAQ node and the controller in one process, the controller in the I/O loop.
 
-On the 2-core target a 1 kHz loop does not survive crossing processes (three Python processes
-at 1 kHz: the fake hardware reached ~700-900 Hz and only ~45-50 % of the joint states got an
-answer). Here one process holds two nodes on one SingleThreadedExecutor:
+On the 2-core target a 1 kHz loop does not survive crossing processes (the hardware node falls
+short of its rate and a large share of the joint states gets no answer; the README's benchmark
+table has the figures of bench/bench_haptic_loop.py). Here one process holds two nodes on one
+SingleThreadedExecutor:
 
 * a :class:`fivebar_daq.daq_node.HardwareNode` (``--backend simulated`` → node
   ``fake_hardware_node``, the default; ``--backend nidaqmx`` → ``daq_node``), and
 * a :class:`fivebar_controller.pid_controller_node.PidControllerNode` built with
   ``inprocess=True`` (node ``pid_controller_node``, or ``force_controller_node`` with
-  ``--mode force``).
+  ``--mode force``), a lifecycle node of its own: with ``autostart`` (default true) it is
+  walked to active before the hardware starts; otherwise drive it through its lifecycle
+  services (while it is not active the DAQ's command topic and watchdog decide the output).
 
 ``hw.set_controller(ctrl.control_sample)`` makes the DAQ's I/O thread run the control law in
 every cycle between the encoder read and the voltage write: read → control → write in the same
@@ -17,28 +20,26 @@ cycle, no transport and no added period of delay (the effort in ``/joint_states`
 is the torque computed from the positions of stamp k). The controller's torque counts as a
 fresh command (it feeds the watchdog); an exception or a non-finite torque zeroes the output
 like a rejected command. Every ROS interface stays: ``joint_states``, ``/diagnostics`` (with
-the controller's compute time per cycle), e-stop/reset, lifecycle, the watchdog, the targets
-(``/fivebar/target``, ``/fivebar/target_joints``), ``/fivebar/force_command``, the
+the controller's compute time per cycle), e-stop/reset, both lifecycles, the watchdog, the
+targets (``/fivebar/target``, solved by the controller's own inverse kinematics, so no
+kinematics_node is needed; ``/fivebar/target_joints``), ``/fivebar/force_command``, the
 controller's parameters (gains, mode, haptics; changed from the executor thread under a lock)
 and ``/fivebar/controller_state``. Only ``/fivebar/effort_command`` is no longer published
 (the DAQ node still subscribes it; while the controller answers every cycle its torque
 replaces any such command one cycle later).
 
 ``/fivebar/controller_state`` is published from the I/O thread every ``state_decimation``-th
-cycle; the default 1 keeps one state per joint state also at 1 kHz. Measured on the 2-core
-machine (bench/bench_haptic_loop.py, 5 s, with a subscriber to both topics): 1 kHz in-process
-gave 992-995 Hz, period jitter p50 2.5 µs / p99 146 µs, 100 % of the samples answered with 0
-periods of delay, controller compute (law + controller_state publish) p50 ~300 µs / p99 ~370 µs;
-the same graph as two processes gave ~950 Hz, 62 % answered, 2 periods of delay. Raise
+cycle; the default 1 keeps one state per joint state also at 1 kHz. Raise
 ``state_decimation`` if ``controller_compute_p99_us`` in /diagnostics approaches the period.
 
 For walls and springs at 1 kHz set the controller's ``control_rate_hz`` to the DAQ's
 ``rate_hz`` and ``passivity.delay_samples: 0`` (config/haptic_loop.yaml): in-process the torque
 answers the sample of the same cycle. The node warns when the two rates differ.
 
-Parameters: one ``--params-file`` with ``/**:`` reaches both nodes (``plant.*`` and
-``torque_limit`` are read by both). SIGINT/SIGTERM: the hardware's lifecycle shutdown (0 V,
-enable low, close), the last line "outputs safe: 0 V, enable low", as fake_hardware_node.
+Parameters: a ``--params-file`` with ``/**:`` reaches both nodes (the shared rig file
+``fivebar_kinematics/config/rig.yaml``, ``plant.*`` and ``autostart`` are read by both).
+SIGINT/SIGTERM: the hardware's lifecycle shutdown (0 V, enable low, close), the last line
+"outputs safe: 0 V, enable low", as fake_hardware_node.
 """
 
 import argparse
@@ -46,6 +47,7 @@ import sys
 
 from fivebar_daq.daq_node import (nidaqmx_backend, OUTPUTS_SAFE, run as run_hardware,
                                   simulated_backend, StartupRefused)
+from fivebar_kinematics.checks import one_line
 from rclpy.utilities import remove_ros_args
 
 from .pid_controller_node import PidControllerNode
@@ -91,7 +93,11 @@ def run(argv=None) -> int:
             ctrl = PidControllerNode(CONTROLLER_NAMES[options.mode], options.mode,
                                      inprocess=True)
         except ValueError as exc:
-            raise StartupRefused(f'invalid controller parameters: {exc}') from None
+            raise StartupRefused(f'invalid controller parameters: {one_line(exc)}') from None
+        if ctrl.parameters['autostart'] and not ctrl.autostart():
+            reason = ctrl.transition_error or f'it is {ctrl.state_label}'
+            ctrl.destroy_node()
+            raise StartupRefused(f'{ctrl.get_name()} did not activate: {reason}')
         hw.set_controller(ctrl.control_sample)
         _check_rates(hw, ctrl)
         hw.get_logger().info(

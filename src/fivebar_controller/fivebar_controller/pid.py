@@ -7,7 +7,7 @@ The baseline is the thesis' law (chapter 3, Appendix C), per joint::
     I ← I + e·dt                                 (rad·s, rectangle rule with the current error)
     ė = (e − e_prev) / dt                        (rad/s)
     τ = Kp·e + Ki·I + Kd·ė                       (N·m)
-    τ clamped to ±TORQUE_LIMIT                   (the thesis clamps 91.35·τ to ±9.5 V)
+    τ clamped to ±torque_limit                   (the thesis clamps 91.35·τ to ±9.5 V)
 
 ``dt`` comes from the timestamps passed to :meth:`JointPid.update` (s). Beyond the thesis, each
 selectable in :class:`PidConfig` with the thesis behaviour reachable (:meth:`PidConfig.thesis`):
@@ -23,9 +23,11 @@ selectable in :class:`PidConfig` with the thesis behaviour reachable (:meth:`Pid
   Ki·I is pulled toward the clamped output, ``Ki·I += (1 − exp(−kaw·dt))·(τ_clamped −
   τ_unclamped)`` (kaw in 1/s, the inverse tracking time constant; exact for any kaw·dt, never
   overshoots the clamp).
-* ``integral_limit`` (rad·s): a hard bound on |I| (inf by default).
+* ``integral_limit`` (rad·s): a hard bound on |I| (none in the thesis' law).
 
 Nothing here imports rclpy; the node only wires parameters and topics around :class:`JointPid`.
+:class:`PidConfig`'s defaults are the thesis' law (rig constants); the node's defaults, units
+and ranges are :data:`fivebar_controller.params.PID_SPEC` (:meth:`PidConfig.from_values`).
 """
 
 from dataclasses import dataclass, fields
@@ -33,14 +35,16 @@ import math
 
 import numpy as np
 
-from fivebar_kinematics.rig import THESIS_KD, THESIS_KI, THESIS_KP, TORQUE_LIMIT
+from fivebar_kinematics.rig import MAX_TORQUE, THESIS_KD, THESIS_KI, THESIS_KP
 
-#: Accepted values of :attr:`PidConfig.derivative_on`.
-DERIVATIVE_MODES = ('error', 'measurement')
-#: Accepted values of :attr:`PidConfig.anti_windup`.
-ANTI_WINDUP_MODES = ('none', 'conditional', 'back_calculation')
-#: Default back-calculation gain (1/s): the integral tracks the clamp with a 0.1 s time constant.
-DEFAULT_KAW = 10.0
+from .params import ANTI_WINDUP_MODES, DERIVATIVE_MODES, PID_SPEC
+
+__all__ = ['ANTI_WINDUP_MODES', 'DERIVATIVE_MODES', 'DEFAULT_KAW', 'JointPid', 'PidConfig',
+           'PidOutput']
+
+#: Default back-calculation gain (1/s), the spec's: the integral tracks the clamp with a 0.1 s
+#: time constant.
+DEFAULT_KAW = PID_SPEC['kaw'].default
 
 # Numeric fields of PidConfig: (name, may be +inf, must be > 0 rather than >= 0).
 _NUMERIC_FIELDS = (
@@ -83,7 +87,8 @@ class PidConfig:
 
     ``kp`` (N·m/rad), ``ki`` (N·m/(rad·s)), ``kd`` (N·m·s/rad): finite, non-negative.
     ``torque_limit`` (N·m): finite, non-negative clamp of the output; default
-    ``rig.TORQUE_LIMIT`` = 9.5 V / 91.35 V/(N·m), the thesis' voltage clamp.
+    ``rig.MAX_TORQUE`` = 9.5 V / 91.35 V/(N·m), the thesis' voltage clamp (a controller bounds
+    it by its own, lower, torque limit).
     ``derivative_on``: ``'error'`` (thesis) or ``'measurement'``.
     ``derivative_filter_tau`` (s): finite, non-negative; 0 = no filter (thesis).
     ``anti_windup``: ``'none'`` (thesis), ``'conditional'`` or ``'back_calculation'``.
@@ -94,7 +99,7 @@ class PidConfig:
     kp: object = THESIS_KP
     ki: object = THESIS_KI
     kd: object = THESIS_KD
-    torque_limit: object = TORQUE_LIMIT
+    torque_limit: object = MAX_TORQUE
     derivative_on: str = 'error'
     derivative_filter_tau: object = 0.0
     anti_windup: str = 'none'
@@ -109,9 +114,18 @@ class PidConfig:
         Kp = 0.06, Ki = 0.04, Kd = 0.01 (``rig.THESIS_*``), derivative of the error without
         filter, no anti-windup, no integral limit, torque clamp equal to the ±9.5 V clamp.
         """
-        return cls(kp=THESIS_KP, ki=THESIS_KI, kd=THESIS_KD, torque_limit=TORQUE_LIMIT,
+        return cls(kp=THESIS_KP, ki=THESIS_KI, kd=THESIS_KD, torque_limit=MAX_TORQUE,
                    derivative_on='error', derivative_filter_tau=0.0, anti_windup='none',
                    kaw=DEFAULT_KAW, integral_limit=math.inf)
+
+    @classmethod
+    def from_values(cls, values, torque_limit):
+        """
+        Return the config of validated node values (names of ``params.PID_SPEC``).
+
+        ``torque_limit`` (N·m) is the controller's (a rig parameter, not a PID one).
+        """
+        return cls(torque_limit=torque_limit, **{name: values[name] for name in PID_SPEC.names})
 
     def replace(self, **changes):
         """Return a copy with some fields changed (not validated; call :meth:`validate`)."""
@@ -182,28 +196,6 @@ class PidOutput:
     stepped: bool
 
 
-@dataclass(frozen=True)
-class PidState:
-    """
-    A copy of the controller's internal state.
-
-    ``integral`` (rad·s), ``derivative`` (rad/s, filter state), and the last accepted sample:
-    ``previous_error``, ``previous_measured`` (rad), ``previous_time`` (s); the last three are
-    None before the first update after a construction or :meth:`JointPid.reset`.
-    """
-
-    integral: np.ndarray
-    derivative: np.ndarray
-    previous_error: object
-    previous_measured: object
-    previous_time: object
-
-    @property
-    def initialized(self):
-        """Return True once a sample has been accepted since the last reset."""
-        return self.previous_time is not None
-
-
 class JointPid:
     """
     Vectorised n-joint PID (default n = 2: theta1, theta2).
@@ -255,9 +247,7 @@ class JointPid:
         what the old config would have given by exactly ΔKp·e + ΔKi·I + ΔKd·ė (before the
         clamp, which can only shrink the difference): the switch itself adds no transient and
         no derivative kick, also when ``derivative_on`` or the filter changes. The only state
-        change is that the integral is clipped to a smaller ``integral_limit``. To keep the
-        output itself continuous across a Ki change, call :meth:`preload_for_torque` with the
-        last torque afterwards.
+        change is that the integral is clipped to a smaller ``integral_limit``.
         """
         self._apply_config(config)
         np.clip(self._integral, -self._integral_limit, self._integral_limit,
@@ -274,17 +264,6 @@ class JointPid:
         return self._n
 
     # ------------------------------------------------------------------ state
-    @property
-    def state(self):
-        """Return a copy of the internal state as a :class:`PidState`."""
-        initialized = self._prev_time is not None
-        return PidState(
-            integral=self._integral.copy(),
-            derivative=self._derivative.copy(),
-            previous_error=self._prev_error.copy() if initialized else None,
-            previous_measured=self._prev_measured.copy() if initialized else None,
-            previous_time=self._prev_time)
-
     @property
     def integral(self):
         """Return a copy of the integral state ∫e dt (rad·s)."""
@@ -317,40 +296,6 @@ class JointPid:
         self._prev_error = np.zeros(self._n)
         self._prev_measured = np.zeros(self._n)
         self._prev_time = None
-
-    def preload_for_torque(self, torque, error, derivative=0.0):
-        """
-        Reset with the integral set so the next output equals ``torque`` (bumpless switch).
-
-        For a controller taking over from another mode (e.g. force control) that was applying
-        ``torque`` (N·m) while the position error is ``error`` (rad): sets
-        I = (torque − Kp·error − Kd·derivative) / Ki on joints with Ki > 0 (0 elsewhere) and
-        forgets the history, so the next :meth:`update` (a first call: no integration, no
-        derivative from differencing) returns exactly ``torque`` if its error equals
-        ``error``. ``derivative`` (rad/s) is the ė that call will use: 0, except with
-        ``derivative_on='measurement'`` and a ``measured_velocity`` passed, where it is
-        ``desired_velocity − measured_velocity``.
-
-        Returns the torque the next update will produce for that error (clamped); it differs
-        from ``torque`` on joints with Ki = 0, where the integral limit bites, or where
-        ``torque`` exceeds the torque limit. Bad input raises ValueError and changes nothing.
-        """
-        torque = self._vector(torque, 'torque')
-        error = self._vector(error, 'error')
-        derivative = _as_float_array(derivative, 'derivative')
-        if derivative.ndim == 1 and derivative.size != self._n:
-            raise ValueError(f'derivative has {derivative.size} values; expected {self._n}')
-        if not np.all(np.isfinite(derivative)):
-            raise ValueError(f'derivative must be finite, got {derivative!r}')
-        residual = torque - self._kp * error - self._kd * derivative
-        with np.errstate(over='ignore', invalid='ignore'):
-            integral = np.where(self._has_ki, residual / np.where(self._has_ki, self._ki, 1.0),
-                                0.0)
-        if not np.all(np.isfinite(integral)):
-            raise ValueError('the preload integral is not finite (Ki too small for this torque)')
-        self.reset(integral=integral)
-        predicted = self._kp * error + self._ki * self._integral + self._kd * derivative
-        return np.clip(predicted, -self._limit, self._limit)
 
     # ------------------------------------------------------------------ control step
     def _vector(self, value, name):

@@ -1,45 +1,69 @@
 """
-pid_controller_node: the thesis' joint-space PID (and the force mode) as a ROS 2 node.
+pid_controller_node: the thesis' joint-space PID (and the force mode) as a ROS 2 lifecycle node.
 
-A thin shell around :class:`fivebar_controller.controller.FiveBarController`:
+A thin shell around :class:`fivebar_controller.controller.FiveBarController`, managed like the
+DAQ's hardware node and ros2_controllers' controllers:
+
+* construction declares every parameter from its spec (:func:`fivebar_controller.params.
+  node_spec`: the shared rig values of ``fivebar_kinematics/config/rig.yaml`` plus the
+  controller's own, with their types, units and ranges in ``ros2 param describe``); a bad start
+  value makes ``ros2 run`` exit 1 with one line. The node publishes the rig values it runs with
+  on ``fivebar/rig_parameters`` and reports a peer that runs with others (RigConsensus);
+* configure validates the values and builds the core: the kinematics of the geometry
+  parameters, the controller, the haptic setup (a haptic effect outside the passivity bound
+  fails the transition with the reason), the publishers and subscriptions;
+* activate starts control from scratch (no target, zero force command, fresh PID history);
+* deactivate publishes one zero effort command and stops control: no effort command, no
+  controller state, targets ignored while inactive;
+* cleanup drops the core; ``autostart`` (default true) walks to active at start.
+
+While active it:
 
 * subscribes ``/joint_states`` (sensor_msgs/JointState, depth 1: when the node falls behind it
   answers the newest sample) and runs one control cycle per message (the DAQ sets the rate),
   ``dt`` from the message stamps;
-* subscribes ``/fivebar/target`` (geometry_msgs/PointStamped, m, z ignored): the point goes to
-  ``/fivebar/inverse_kinematics`` asynchronously (the control callback never waits); an
-  unreachable target is rejected with the service's reason and the previous target stays;
+* subscribes ``/fivebar/target`` (geometry_msgs/PointStamped, m, z ignored): the point is
+  solved by the node's own inverse kinematics (the library's checked ``solve_inverse``, tens of
+  µs, no service hop); an unreachable target is refused with the library's reason and the
+  previous target stays. kinematics_node's service gives the same answers to other users;
 * subscribes ``/fivebar/target_joints`` (sensor_msgs/JointState positions by name, rad);
 * subscribes ``/fivebar/force_command`` (geometry_msgs/WrenchStamped, N, base frame) for the
   force mode;
 * publishes ``/fivebar/effort_command`` (sensor_msgs/JointState: names + effort in N·m,
   stamped with the stamp of the joint state it answers) and ``/fivebar/controller_state``
-  (fivebar_msgs/ControllerState).
+  (fivebar_msgs/ControllerState; its voltage is the torque times ``volts_per_nm``, clamped at
+  ``voltage_limit``, the rig parameters the DAQ applies).
 
 Joint states older than ``max_state_age``, with NaN, or before any target → zero torque.
 Target subscriptions are reliable/volatile, depth 10: they accept what ``ros2 topic pub``
 sends (reliable, volatile or transient-local).
 
-Force mode (``mode: force``, the default of ``force_controller_node``): τ = Jᵀ (F_command +
-F_haptic) + feed-forward. The haptic effects are parameters (``spring.*``, ``wall.*``,
-``boundary.*``, ``viscous.damping``, ``compensation.*``, ``singularity_policy``,
-``control_rate_hz``, ``passivity.*``; :data:`fivebar_controller.controller.HAPTIC_PARAMETERS`),
-changeable at runtime. A change is refused with the reason (in the SetParametersResult and the
-log; nothing changes) when malformed or when a stiffness/damping pair lies outside the
-sampled-data passivity bound for ``control_rate_hz`` (:class:`~fivebar_controller.controller.
-HapticSetup`). ``ros2 param set`` sets one parameter at a time, each checked on its own: to move
-a wall somewhere its stiffness no longer fits, lower the stiffness first or set both atomically.
-The device model (``plant.*``, the names and defaults of fake_hardware_node's) is read at start
-only. The node measures the joint-state rate from the stamps and warns when it is below
-``control_rate_hz`` (walls checked for a faster loop than the real one may be unstable).
+Parameters at runtime: a change is validated as a whole in the set-parameters callback (the
+spec's types, ranges and cross checks, then the haptic passivity check) and refused with the
+reason, changing nothing; an accepted change is applied in the post-set callback (under the
+lock the in-process loop takes). Force mode (``mode: force``, the default of
+``force_controller_node``): τ = Jᵀ (F_command + F_haptic) + feed-forward, with the haptic
+effects ``spring.*``, ``wall.*``, ``boundary.*``, ``viscous.damping``, ``compensation.*``,
+``singularity_policy``, ``control_rate_hz`` and ``passivity.*``
+(:class:`~fivebar_controller.haptic_setup.HapticSetup`). ``ros2 param set`` sets one parameter
+at a time, each checked on its own: to move a wall somewhere its stiffness no longer fits,
+lower the stiffness first or set both atomically. The geometry, the amplifier values and the
+device model (``plant.*``) are read-only. The node measures the joint-state rate from the
+stamps and warns when it is below ``control_rate_hz`` (walls checked for a faster loop than
+the real one may be unstable).
 
 In-process (``PidControllerNode(..., inprocess=True)``, used by haptic_loop_node): no
 ``/joint_states`` subscription and no ``/fivebar/effort_command`` publisher; the DAQ's I/O
 thread calls :meth:`PidControllerNode.control_sample` with each sample and writes the torque it
-returns in the same cycle. A lock around the core serialises that thread with the target,
-force and parameter callbacks of the executor thread. ``/fivebar/controller_state`` is
-published from the I/O thread every ``state_decimation``-th cycle (default 1: every cycle,
-also at 1 kHz; see haptic_loop_node for the cost).
+returns in the same cycle (while inactive it returns one zero torque, then nothing: the DAQ's
+watchdog and command topic take over). A lock around the core serialises that thread with the
+target, force, parameter and lifecycle callbacks of the executor thread.
+``/fivebar/controller_state`` is published from the I/O thread every ``state_decimation``-th
+cycle (default 1: every cycle).
+
+Ctrl+C / SIGTERM: the node deactivates (one last zero effort command while the context is
+valid; if it is not, the reason is logged and the DAQ's watchdog zeroes the output) and takes
+the lifecycle shutdown transition.
 """
 
 import array
@@ -49,28 +73,29 @@ import signal
 import threading
 import time
 
-from fivebar_kinematics.geometry import GeometryError
-from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.joint_state import parse_joint_state
-from fivebar_kinematics.kinematics_node import GEOMETRY_PARAMETERS, geometry_from_values
-from fivebar_kinematics.rig import JOINT_NAMES, TORQUE_LIMIT
+from fivebar_kinematics.params import RIG_SPEC
+from fivebar_kinematics.rig import JOINT_NAMES
 from fivebar_msgs.msg import ControllerState
-from fivebar_msgs.srv import InverseKinematics
+from fivebar_parameters.ros import RigConsensus, SpecParameters
 from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.logging import get_logger
-from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
-from fivebar_dynamics.plant import PlantParams
-
-from .controller import APPROACHES, FiveBarController, HAPTIC_PARAMETERS, HapticSetup, MODES
-from .pid import ANTI_WINDUP_MODES, DERIVATIVE_MODES, PidConfig
+from .controller import FiveBarController
+from .haptic_setup import HapticSetup
+from .params import HAPTIC_SPEC, node_spec, PID_SPEC
+from .pid import PidConfig
 
 WARN_THROTTLE_S = 2.0
 
@@ -79,147 +104,68 @@ WARN_THROTTLE_S = 2.0
 COMMAND_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.VOLATILE)
 
-#: PID parameters: name → (default, description). Defaults: the thesis gains with the
-#: improvements switched on (derivative on measurement, conditional anti-windup); the file
-#: config/thesis.yaml selects the thesis' exact law.
-PID_PARAMETERS = {
-    'kp': (PidConfig.kp, 'proportional gain (N·m/rad)'),
-    'ki': (PidConfig.ki, 'integral gain (N·m/(rad·s))'),
-    'kd': (PidConfig.kd, 'derivative gain (N·m·s/rad)'),
-    'derivative_on': ('measurement', f'derivative source: one of {DERIVATIVE_MODES}'),
-    'derivative_filter_tau': (0.0, 'first-order derivative filter time constant (s); 0 = off'),
-    'anti_windup': ('conditional', f'anti-windup: one of {ANTI_WINDUP_MODES}'),
-    'kaw': (PidConfig.kaw, 'back-calculation tracking gain (1/s)'),
-    'integral_limit': (math.inf, 'bound on |integral of error| (rad·s)'),
-}
-
-OTHER_PARAMETERS = {
-    'torque_limit': (TORQUE_LIMIT, 'output torque limit (N·m), at most 9.5 V / 91.35'),
-    'mode': ('position', f'control mode: one of {MODES}'),
-    'switch_time': (0.1, 'cross-fade time when switching mode (s)'),
-    'approach': ('step', f'how a Cartesian target is reached: one of {APPROACHES}'),
-    'approach_speed': (0.05, 'peak end-effector speed of the min_jerk approach (m/s)'),
-    'max_state_age': (0.1, 'joint states older than this get zero torque (s)'),
-    'ik_service': ('fivebar/inverse_kinematics', 'inverse kinematics service name'),
-    'ik_timeout': (2.0, 'give up on an inverse kinematics call after this (s)'),
-}
-
-#: Device model for the feed-forward and the passivity check: fake_hardware_node's names.
-PLANT_PARAMETERS = {f'plant.{name}': value for name, value in PlantParams().to_dict().items()}
-
 #: How far below control_rate_hz the measured joint-state rate may fall before a warning.
 RATE_WARN_FRACTION = 0.9
 
-
-def pid_config_from(values, base=None):
-    """Build a validated :class:`PidConfig` from parameter values; ValueError if invalid."""
-    base = base if base is not None else PidConfig()
-    changes = {}
-    for name in PID_PARAMETERS:
-        if name not in values:
-            continue
-        value = values[name]
-        if name in ('derivative_on', 'anti_windup'):
-            if not isinstance(value, str):
-                raise ValueError(f'{name} must be a string, got {value!r}')
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f'{name} must be a number, got {value!r}')
-        else:
-            value = float(value)
-        changes[name] = value
-    config = base.replace(**changes)
-    config.validate(2)
-    return config
+_SUCCESS = TransitionCallbackReturn.SUCCESS
+_FAILURE = TransitionCallbackReturn.FAILURE
 
 
-class PidControllerNode(Node):
+class PidControllerNode(LifecycleNode):
     """Joint-space PID position control (and force mode) on every joint-state message."""
 
     def __init__(self, node_name='pid_controller_node', default_mode='position',
                  inprocess=False, **kwargs):
         """
-        Declare and validate parameters; raise ValueError with a reason if unusable.
+        Declare the parameters from the spec; raise ParameterError (a ValueError) if unusable.
 
         ``inprocess``: no joint-state subscription and no effort publisher; the caller runs
         :meth:`control_sample` in its I/O loop (parameter ``state_decimation`` declared).
+        The core is built on configure (:meth:`autostart` walks to active).
         """
         super().__init__(node_name, **kwargs)
         self.inprocess = bool(inprocess)
         self._lock = threading.RLock()
+        self.core = None
+        self.haptics = None
+        self._active = False
+        self._zero_pending = False
         self._cycles = 0
-        self._decimation = 1
-        if self.inprocess:
-            self.declare_parameter('state_decimation', 1, ParameterDescriptor(
-                description='in-process: publish controller_state every N-th cycle (>= 1)'))
-            self._decimation = self._decimation_from(
-                self.get_parameter('state_decimation').value)
-        defaults = dict(OTHER_PARAMETERS)
-        defaults['mode'] = (default_mode, defaults['mode'][1])
-        for name, (default, text) in {**PID_PARAMETERS, **defaults,
-                                      **HAPTIC_PARAMETERS}.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=text,
-                                                                      dynamic_typing=True))
-        for name, default in PLANT_PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description='device model (see fake_hardware_node), read at start',
-                dynamic_typing=True))
-        geometry_defaults = FiveBarKinematics().geometry.as_dict()
-        for name in GEOMETRY_PARAMETERS:
-            self.declare_parameter(name, geometry_defaults[name], ParameterDescriptor(
-                description='geometry (see kinematics_node)', dynamic_typing=True))
-        values = {name: self.get_parameter(name).value
-                  for name in list(PID_PARAMETERS) + list(OTHER_PARAMETERS)
-                  + list(GEOMETRY_PARAMETERS) + list(HAPTIC_PARAMETERS)
-                  + list(PLANT_PARAMETERS)}
+        self._checked = None  # (haptic changes, parsed settings) of the last validation
+        self._entities = []
+        self._state_pub = None
+        self._effort_pub = None
+        self.transition_error = ''
         try:
-            geometry = geometry_from_values(values)
-            self.core = FiveBarController(
-                FiveBarKinematics(geometry), pid_config_from(values),
-                torque_limit=float(values['torque_limit']), approach=values['approach'],
-                approach_speed=float(values['approach_speed']),
-                switch_time=float(values['switch_time']), mode=values['mode'])
-            self._max_age = self._positive(values['max_state_age'], 'max_state_age')
-            self._ik_timeout = self._positive(values['ik_timeout'], 'ik_timeout')
-            plant = PlantParams.from_dict({name[len('plant.'):]: values[name]
-                                           for name in PLANT_PARAMETERS})
-            self.haptics = HapticSetup(self.core.kinematics, plant)
-            self.haptics.apply(self.core, {name: _plain(values[name])
-                                           for name in HAPTIC_PARAMETERS})
-        except (GeometryError, ValueError, TypeError) as exc:
+            self.parameters = SpecParameters(self, node_spec(default_mode, self.inprocess),
+                                             validate=self._validate, apply=self._apply)
+        except ValueError:
             self.destroy_node()
-            raise ValueError(str(exc)) from None
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
-        self._ik = self.create_client(InverseKinematics, values['ik_service'])
-        self._pending = {}  # future -> (point, time sent)
-        self._state_pub = self.create_publisher(ControllerState, 'fivebar/controller_state',
-                                                10)
+            raise
+        values = self.parameters.values
+        self._max_age = values['max_state_age']
+        self._decimation = values.get('state_decimation', 1)
+        self.rig = RigConsensus(self, self._rig_values(values))
         self._state_msg = ControllerState()
         self._state_msg.header.frame_id = 'fivebar_base'
         self._state_msg.joint_names = list(JOINT_NAMES)
-        self._effort_pub = None
-        if not self.inprocess:
-            self._effort_pub = self.create_publisher(JointState, 'fivebar/effort_command', 10)
-            # Depth 1: a control cycle answers the newest sample; when the node falls behind (a
-            # 1 kHz loop on a busy machine) working through a backlog of older ones only adds
-            # delay.
-            self.create_subscription(JointState, 'joint_states', self._on_joint_state, 1)
-        self.create_subscription(PointStamped, 'fivebar/target', self._on_target,
-                                 COMMAND_QOS)
-        self.create_subscription(JointState, 'fivebar/target_joints', self._on_target_joints,
-                                 COMMAND_QOS)
-        self.create_subscription(WrenchStamped, 'fivebar/force_command', self._on_force,
-                                 COMMAND_QOS)
-        self.create_timer(0.5, self._expire_ik_calls)
         self._stamps = collections.deque(maxlen=201)
         self._rate = math.nan
-        # (not in the first 2 s: the first window includes the DAQ's start-up)
-        self._rate_warn_next = time.monotonic() + 2.0
-        cfg = self.core.pid.config
-        self.get_logger().info(
-            f'controller ready: mode {self.core.mode}, Kp={cfg.kp} Ki={cfg.ki} Kd={cfg.kd}, '
-            f'torque limit {self.core.torque_limit:.4f} N·m, approach {self.core.approach}; '
-            f'haptics: {self._haptics_summary()}')
+        self._rate_warn_next = 0.0
+
+    @staticmethod
+    def _rig_values(values):
+        return {name: values[name] for name in RIG_SPEC.names}
+
+    @property
+    def active(self):
+        """Return whether the node is controlling (lifecycle state active)."""
+        return self._active
+
+    @property
+    def state_label(self):
+        """Return the current lifecycle state label ('unconfigured', 'active', ...)."""
+        return self._state_machine.current_state[1]
 
     def _haptics_summary(self):
         s = self.haptics.settings
@@ -229,143 +175,243 @@ class PidControllerNode(Node):
         return (f'{", ".join(on) or "no effects"} on, passivity checked at '
                 f'{s["control_rate_hz"]:g} Hz, singularity policy {s["singularity_policy"]}')
 
-    @staticmethod
-    def _decimation_from(value):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f'state_decimation must be an integer >= 1, got {value!r}')
-        return value
+    # -------------------------------------------------------------- lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Validate the parameters and build the core, publishers and subscriptions."""
+        try:
+            values = self.parameters.values
+            core = FiveBarController.from_values(values)
+            haptics = HapticSetup.from_values(core.kinematics, values)
+            haptics.apply(core, checked=haptics.settings)
+        except Exception as exc:  # noqa: B902  (one line, the node stays unconfigured)
+            return self._fail('configure', exc)
+        with self._lock:
+            self.core, self.haptics = core, haptics
+            self._max_age = values['max_state_age']
+            self._decimation = values.get('state_decimation', 1)
+        self._create_interfaces()
+        cfg = core.pid.config
+        self.get_logger().info(
+            f'controller configured: mode {core.mode}, Kp={cfg.kp} Ki={cfg.ki} Kd={cfg.kd}, '
+            f'torque limit {core.torque_limit:.4g} N·m ({core.volts_per_nm:g} V/(N·m), '
+            f'±{core.voltage_limit:g} V), approach {core.approach}; haptics: '
+            f'{self._haptics_summary()}')
+        return _SUCCESS
 
-    @staticmethod
-    def _positive(value, name):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value) or value <= 0:
-            raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-        return float(value)
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Start control from scratch: no target, zero force command, fresh PID history."""
+        with self._lock:
+            self.core.reset()
+            self._stamps.clear()
+            self._zero_pending = False
+            self._active = True
+        # (no rate warning in the first 2 s: the first window includes the DAQ's start-up)
+        self._rate_warn_next = time.monotonic() + 2.0
+        self.get_logger().info(f'controller active: mode {self.core.mode}, no target yet')
+        return _SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Publish one zero effort command and stop control."""
+        self._stop_control('deactivated')
+        return _SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Drop the core and its publishers and subscriptions."""
+        self._drop_core()
+        self.get_logger().info('controller cleaned up')
+        return _SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop control (one zero command if active) and drop the core."""
+        if self._active:
+            self._stop_control('shutting down')
+        self._drop_core()
+        return _SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Error processing: stop control, drop the core; the node ends up unconfigured."""
+        if self._active:
+            self._stop_control('error processing')
+        self._drop_core()
+        return _SUCCESS
+
+    def _fail(self, transition, exc):
+        self.transition_error = one_line(exc)
+        self.get_logger().error(f'{transition} failed: {self.transition_error}')
+        return _FAILURE
+
+    def autostart(self):
+        """Walk to active (configure, activate); return whether the node is active."""
+        if self.trigger_configure() != _SUCCESS:
+            return False
+        if self.trigger_activate() != _SUCCESS:
+            return False
+        return self.state_label == 'active'
+
+    def stop(self):
+        """
+        Deactivate (one last zero command while the context is valid) and shut down.
+
+        For the end of the process; never raises (it logs instead).
+        """
+        try:
+            if self.state_label in ('unconfigured', 'inactive', 'active'):
+                self.trigger_shutdown()
+        except Exception as exc:  # noqa: B902  (the way out must not raise)
+            get_logger(self.get_name()).error(f'shutdown transition failed: {one_line(exc)}')
+            self._active = False
+
+    def _create_interfaces(self):
+        entities = [self.create_publisher(ControllerState, 'fivebar/controller_state', 10)]
+        self._state_pub = entities[0]
+        if not self.inprocess:
+            self._effort_pub = self.create_publisher(JointState, 'fivebar/effort_command', 10)
+            entities.append(self._effort_pub)
+            # Depth 1: a control cycle answers the newest sample; when the node falls behind (a
+            # 1 kHz loop on a busy machine) working through a backlog of older ones only adds
+            # delay.
+            entities.append(self.create_subscription(JointState, 'joint_states',
+                                                     self._on_joint_state, 1))
+        entities += [
+            self.create_subscription(PointStamped, 'fivebar/target', self._on_target,
+                                     COMMAND_QOS),
+            self.create_subscription(JointState, 'fivebar/target_joints',
+                                     self._on_target_joints, COMMAND_QOS),
+            self.create_subscription(WrenchStamped, 'fivebar/force_command', self._on_force,
+                                     COMMAND_QOS),
+        ]
+        self._entities = entities
+
+    def _drop_core(self):
+        with self._lock:
+            self._active = False
+            self.core = None
+            self.haptics = None
+            self._state_pub = None
+            self._effort_pub = None
+            entities, self._entities = self._entities, []
+        for entity in entities:
+            try:
+                if isinstance(entity, Publisher):
+                    self.destroy_publisher(entity)
+                else:
+                    self.destroy_subscription(entity)
+            except Exception as exc:  # noqa: B902  (cleanup goes on)
+                self.get_logger().warning(f'could not destroy {entity}: {one_line(exc)}')
+
+    def _stop_control(self, why):
+        """Stop control and publish one zero effort command (in-process: answer it once)."""
+        with self._lock:
+            self._active = False
+            self._zero_pending = self.inprocess
+        self.publish_zero(why)
+
+    def publish_zero(self, reason='shutting down'):
+        """
+        Publish one zero effort command (and the controller state); never raises.
+
+        Nothing to publish in-process (the next cycle answers zero) or when unconfigured. When
+        the context is no longer valid the command cannot be sent: that is logged, and the
+        DAQ's watchdog zeroes the output after its command timeout.
+        """
+        pub = self._effort_pub
+        core = self.core
+        if pub is None or core is None:
+            return
+        try:
+            if not self.context.ok():
+                get_logger(self.get_name()).warning(
+                    f'{reason}: the ROS context is already shut down, no last zero command '
+                    "(the DAQ's watchdog zeroes the output)")
+                return
+            self._publish(self.get_clock().now().to_msg(), core.zero(reason=reason))
+            # bounded: e.g. on the way out the process must not end before it is delivered
+            pub.wait_for_all_acked(Duration(seconds=0.5))
+        except Exception as exc:  # noqa: B902  (the way out must not raise)
+            get_logger(self.get_name()).warning(
+                f'{reason}: could not publish the last zero command: {one_line(exc)}')
 
     # -------------------------------------------------------------- parameters
-    def _on_set_parameters(self, parameters):
-        """Validate a runtime change as a whole; apply it or refuse it with the reason."""
-        values = {p.name: _plain(p.value) for p in parameters}
+    def _validate(self, changes, values):
+        """Refuse (ValueError with the reason) a change the spec alone cannot judge."""
+        PidConfig.from_values(values, values['torque_limit']).validate(2)
+        haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
+        self._checked = None
+        if haptic and self.haptics is not None:
+            parsed, why = self.haptics.check(haptic)
+            if parsed is None:
+                raise ValueError(why)
+            self._checked = (haptic, parsed)
+
+    def _apply(self, changes, values):
+        """Apply an accepted change (post-set, executor thread) under the core lock."""
+        haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
+        checked, self._checked = self._checked, None
+        parsed = checked[1] if checked is not None and checked[0] == haptic else None
+        switched = False
         try:
-            decimation = self._decimation
-            if 'state_decimation' in values:
-                decimation = self._decimation_from(values['state_decimation'])
-            if set(values) & set(GEOMETRY_PARAMETERS):
-                raise ValueError('geometry parameters are read at start only; restart the node')
-            if set(values) & set(PLANT_PARAMETERS):
-                raise ValueError('plant.* (the device model) is read at start only; restart '
-                                 'the node')
-            haptic_changes = {k: v for k, v in values.items() if k in HAPTIC_PARAMETERS}
-            if haptic_changes:
-                parsed, why = self.haptics.check(haptic_changes)
-                if parsed is None:
-                    raise ValueError(why)
-            pid = None
-            if set(values) & set(PID_PARAMETERS):
-                pid = pid_config_from(values, self.core.pid.config)
-                if 'torque_limit' not in values:
-                    pid = pid.replace(torque_limit=self.core.torque_limit)
-            approach = values.get('approach', self.core.approach)
-            speed = values.get('approach_speed', self.core.approach_speed)
-            if approach not in APPROACHES:
-                raise ValueError(f'approach must be one of {APPROACHES}, got {approach!r}')
-            if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
-                    or not math.isfinite(speed) or speed <= 0:
-                raise ValueError(f'approach_speed must be a positive number, got {speed!r}')
-            mode = values.get('mode', self.core.mode)
-            if mode not in MODES:
-                raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
-            limit = values.get('torque_limit', self.core.torque_limit)
-            FiveBarController._check_limit(limit)
-            max_age = self._positive(values.get('max_state_age', self._max_age),
-                                     'max_state_age')
-            ik_timeout = self._positive(values.get('ik_timeout', self._ik_timeout),
-                                        'ik_timeout')
-            switch_time = FiveBarController._non_negative(
-                values.get('switch_time', self.core.switch_time), 'switch_time')
-            if 'ik_service' in values:
-                raise ValueError('ik_service is read at start only')
-        except (ValueError, TypeError) as exc:
-            self.get_logger().warning(f'parameter change refused: {exc}')
-            return SetParametersResult(successful=False, reason=str(exc))
-        # Everything validated: apply (none of these can fail now), under the lock the
-        # in-process control cycle takes (validation, e.g. the passivity check, runs outside
-        # it; HapticSetup.apply re-checks, ~15 ms during which an in-process loop waits).
-        with self._lock:
-            if haptic_changes:
-                self.haptics.apply(self.core, haptic_changes, checked=parsed)
-            if 'torque_limit' in values:
-                self.core.set_torque_limit(float(limit))
-            if pid is not None:
-                self.core.set_pid_config(pid.replace(torque_limit=self.core.torque_limit))
-            self.core.set_approach(approach, float(speed))
-            self.core.switch_time = switch_time
-            self._max_age, self._ik_timeout = max_age, ik_timeout
-            self._decimation = decimation
-            switched = mode != self.core.mode
-            if switched:
-                self.core.set_mode(mode)
-        if haptic_changes:
+            with self._lock:
+                self._max_age = values['max_state_age']
+                self._decimation = values.get('state_decimation', 1)
+                core = self.core
+                if core is not None:
+                    if haptic:
+                        self.haptics.apply(core, haptic, checked=parsed)
+                    if 'torque_limit' in changes:
+                        core.set_torque_limit(values['torque_limit'])
+                    if set(changes) & set(PID_SPEC.names) or 'torque_limit' in changes:
+                        core.set_pid_config(PidConfig.from_values(values, core.torque_limit))
+                    core.set_approach(values['approach'], values['approach_speed'])
+                    core.set_switch_time(values['switch_time'])
+                    switched = values['mode'] != core.mode
+                    if switched:
+                        core.set_mode(values['mode'])
+        except Exception as exc:  # noqa: B902  (validated before; never kill the executor)
+            self.get_logger().error(f'applying {sorted(changes)} failed: {one_line(exc)}')
+            return
+        if 'torque_limit' in changes:
+            self.rig.publish(self._rig_values(values))
+        if haptic:
             self.get_logger().info(
-                'haptics changed: ' + ', '.join(f'{k}={v}' for k, v in haptic_changes.items()))
+                'haptics changed: ' + ', '.join(f'{k}={v}' for k, v in haptic.items()))
         if switched:
-            self.get_logger().info(f'mode switched to {mode}')
-        return SetParametersResult(successful=True)
+            self.get_logger().info(f'mode switched to {values["mode"]}')
 
     # -------------------------------------------------------------- targets
+    def _inactive(self, what):
+        if self._active:
+            return False
+        self.get_logger().warning(f'{what} ignored: the controller is {self.state_label}',
+                                  throttle_duration_sec=WARN_THROTTLE_S)
+        return True
+
     def _on_target(self, msg):
-        """Send a Cartesian target to inverse kinematics without waiting for the answer."""
+        """Solve a Cartesian target with the node's own inverse kinematics and use it."""
         x, y = msg.point.x, msg.point.y
         if not (math.isfinite(x) and math.isfinite(y)):
             self.get_logger().warning(f'target rejected: not finite ({x}, {y})')
             return
-        if not self._ik.service_is_ready():
-            self.get_logger().warning(
-                f'target ({x:.4f}, {y:.4f}) rejected: {self._ik.srv_name} is not available '
-                '(is kinematics_node running?)')
-            return
-        request = InverseKinematics.Request()
-        request.target.x, request.target.y = float(x), float(y)
-        future = self._ik.call_async(request)
-        self._pending[future] = ((float(x), float(y)), self.get_clock().now())
-        future.add_done_callback(self._on_ik_answer)
-
-    def _on_ik_answer(self, future):
-        point, _ = self._pending.pop(future, (None, None))
-        if point is None:
-            return  # expired
-        try:
-            response = future.result()
-        except Exception as exc:  # noqa: B902  (a failed call must not kill the node)
-            self.get_logger().warning(f'target {point} rejected: IK call failed: {exc}')
-            return
-        if not response.success:
-            self.get_logger().warning(
-                f'target ({point[0]:.4f}, {point[1]:.4f}) rejected: {response.message}; '
-                'keeping the previous target')
+        if self._inactive('target'):
             return
         with self._lock:
-            ok, why = self.core.set_target_point(point, tuple(response.motor_angles))
+            core = self.core
+            ok, why = core.set_target_point((x, y))
+            goal = core.target_joints
         if not ok:
-            self.get_logger().warning(f'target {point} rejected: {why}')
+            self.get_logger().warning(f'target ({x:.4f}, {y:.4f}) rejected: {why}; keeping '
+                                      'the previous target')
             return
-        q = np.degrees(response.motor_angles)
-        self.get_logger().info(f'new target ({point[0]:.4f}, {point[1]:.4f}) m -> motor '
-                               f'angles ({q[0]:.2f}, {q[1]:.2f}) deg')
-
-    def _expire_ik_calls(self):
-        now = self.get_clock().now()
-        for future, (point, sent) in list(self._pending.items()):
-            if (now - sent).nanoseconds * 1e-9 > self._ik_timeout:
-                self._pending.pop(future, None)
-                self._ik.remove_pending_request(future)
-                self.get_logger().warning(f'target {point} rejected: IK call timed out')
+        q = np.degrees(goal)
+        self.get_logger().info(f'new target ({x:.4f}, {y:.4f}) m -> motor angles '
+                               f'({q[0]:.2f}, {q[1]:.2f}) deg')
 
     def _on_target_joints(self, msg):
         try:
             theta, _ = parse_joint_state(msg.name, msg.position, [])
         except ValueError as exc:
             self.get_logger().warning(f'joint target rejected: {exc}')
+            return
+        if self._inactive('joint target'):
             return
         with self._lock:
             ok, why = self.core.set_target_joints(theta)
@@ -376,6 +422,8 @@ class PidControllerNode(Node):
         self.get_logger().info(f'new joint target ({q[0]:.2f}, {q[1]:.2f}) deg')
 
     def _on_force(self, msg):
+        if self._inactive('force command'):
+            return
         with self._lock:
             ok, why = self.core.set_force_command((msg.wrench.force.x, msg.wrench.force.y))
         if not ok:
@@ -385,6 +433,8 @@ class PidControllerNode(Node):
     # -------------------------------------------------------------- control
     def _on_joint_state(self, msg):
         """Run one control cycle and publish the effort command and the controller state."""
+        if not self._active:
+            return
         self._measure_rate(msg.header.stamp)
         try:
             step = self._control(msg)
@@ -397,14 +447,21 @@ class PidControllerNode(Node):
 
     def control_sample(self, sample):
         """
-        Run one in-process control cycle on a DAQ sample; return the torques (N·m).
+        Run one in-process control cycle on a DAQ sample; return the torques (N·m) or None.
 
         ``sample`` has ``stamp`` (builtin_interfaces/Time or None: now), ``position`` and
         ``velocity`` (joint order). Called from the DAQ's I/O thread; publishes the controller
         state every ``state_decimation``-th cycle. Never raises for a bad sample: zero torque.
+        While inactive: one zero torque after the deactivation, then None (no command).
         """
-        stamp = sample.stamp if sample.stamp is not None else self.get_clock().now().to_msg()
         with self._lock:
+            if not self._active:
+                if self._zero_pending:
+                    self._zero_pending = False
+                    return np.zeros(len(JOINT_NAMES))
+                return None
+            stamp = sample.stamp if sample.stamp is not None else \
+                self.get_clock().now().to_msg()
             self._measure_rate(stamp)
             try:
                 step = self._control_arrays(stamp, sample.position, sample.velocity)
@@ -416,8 +473,13 @@ class PidControllerNode(Node):
             torque = np.array(step.torque, dtype=float)
             self._cycles += 1
             publish = self._cycles % self._decimation == 0
-        if publish:
-            self._publish_state(stamp, step)
+            state_pub = self._state_pub
+        if publish and state_pub is not None:
+            try:
+                self._publish_state(stamp, step, state_pub)
+            except Exception as exc:  # noqa: B902  (e.g. a publisher destroyed by a cleanup)
+                self.get_logger().warning(f'controller_state not published: {one_line(exc)}',
+                                          throttle_duration_sec=WARN_THROTTLE_S)
         return torque
 
     def _measure_rate(self, stamp):
@@ -473,9 +535,10 @@ class PidControllerNode(Node):
             effort.name = list(JOINT_NAMES)
             effort.effort = [float(v) for v in step.torque]
             self._effort_pub.publish(effort)
-        self._publish_state(stamp, step)
+        if self._state_pub is not None:
+            self._publish_state(stamp, step, self._state_pub)
 
-    def _publish_state(self, stamp, step):
+    def _publish_state(self, stamp, step, publisher):
         # One message object, refilled each cycle (building the nested message costs ~3x more;
         # at 1 kHz in the I/O thread that matters); publish() serialises it before returning.
         # Only one thread publishes at a time (the executor's, or in-process the I/O thread's).
@@ -499,11 +562,7 @@ class PidControllerNode(Node):
                                                             for v in step.force_commanded)
         state.force_rendered.x, state.force_rendered.y = (float(v) for v in step.force_rendered)
         state.wall_penetration = float(step.penetration)
-        self._state_pub.publish(state)
-
-    def publish_zero(self):
-        """Publish one zero effort command (on the way out; the DAQ watchdog does the rest)."""
-        self._publish(self.get_clock().now().to_msg(), self.core.zero(reason='shutting down'))
+        publisher.publish(state)
 
 
 def _doubles(values):
@@ -511,36 +570,50 @@ def _doubles(values):
     return array.array('d', np.asarray(values, dtype=float).reshape(-1).tolist())
 
 
-def _plain(value):
-    """Return a parameter value as plain Python (array.array and numpy arrays → list)."""
-    if hasattr(value, 'tolist'):
-        return value.tolist()
-    if isinstance(value, tuple):
-        return list(value)
-    return value
-
-
 def run(node_name='pid_controller_node', default_mode='position', args=None):
-    """Run the controller node until Ctrl+C/SIGTERM; return the process exit code."""
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    logger = get_logger(node_name)
+    """
+    Run the controller node until Ctrl+C/SIGTERM; return the process exit code.
+
+    1 with one log line when a parameter is unusable (at declaration, or when autostart's
+    configure refuses the values); 0 after a signal, which deactivates the node (a last zero
+    effort command) and shuts it down.
+    """
+    stop = threading.Event()
+    received = []
+
+    def on_signal(signum, frame):
+        received.append(signum)
+        stop.set()
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = None
     try:
         try:
             node = PidControllerNode(node_name, default_mode)
         except ValueError as exc:
-            logger.fatal(f'refusing to start, invalid parameters: {exc}')
+            get_logger(node_name).fatal(f'refusing to start, invalid parameters: '
+                                        f'{one_line(exc)}')
             return 1
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        if node.parameters['autostart'] and not node.autostart():
+            return 1  # the transition logged its one-line reason
         try:
-            rclpy.spin(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        finally:
-            if rclpy.ok():
-                node.publish_zero()
-            node.destroy_node()
+        if received:
+            node.get_logger().info(f'{signal.Signals(received[0]).name} received: shutting '
+                                   'down')
     finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 

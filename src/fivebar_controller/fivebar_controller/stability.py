@@ -53,10 +53,11 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from fivebar_dynamics.sensing import filter_alpha, quantize, VelocityFilter
 from fivebar_kinematics.checks import finite_number
 from fivebar_kinematics import rig
 
-from .force import ForceController, PointKinematics
+from .force import ForceController
 from .haptics import VirtualWall
 
 
@@ -177,9 +178,14 @@ def max_passive_stiffness(sample_time, physical_damping, virtual_damping=0.0, de
 
 
 def velocity_filter_alpha(cutoff_hz, rate_hz):
-    """Return α = 1 − exp(−2π·f_c/rate) of the DAQ's first-order velocity filter."""
-    return -math.expm1(-2.0 * math.pi * _finite(cutoff_hz, 'cutoff_hz', 0.0, strict=True)
-                       / _finite(rate_hz, 'rate_hz', 0.0, strict=True))
+    """
+    Return α = 1 − exp(−2π·f_c/rate) of the DAQ's velocity filter at a loop rate (Hz).
+
+    ``fivebar_dynamics.sensing.filter_alpha`` (the DAQ's own law) for dt = 1/rate_hz, with
+    both numbers checked (finite, > 0; ValueError otherwise).
+    """
+    cutoff = _finite(cutoff_hz, 'cutoff_hz', 0.0, strict=True)
+    return filter_alpha(cutoff, 1.0 / _finite(rate_hz, 'rate_hz', 0.0, strict=True))
 
 
 def check_wall(stiffness, damping, rate_hz, device_damping, delay_samples=0,
@@ -203,12 +209,11 @@ def check_wall(stiffness, damping, rate_hz, device_damping, delay_samples=0,
     if bound.passive:
         return True, ''
     rule = ('b > K·T/2 + |B|' if int(delay_samples) == 0 and velocity_alpha == 1.0
-            else f'the sampled-data passivity condition with {int(delay_samples)} period(s) '
-                 'of delay')
+            else f'sampled-data condition, {int(delay_samples)} period(s) of delay')
     if bound.max_stiffness == 0.0:
         return False, (f'not passive at {rate:g} Hz: with virtual damping {bv:g} N·s/m and '
-                       f'device damping b = {b:.4g} N·s/m no stiffness is passive ({rule} '
-                       f'fails); lower the damping below {b:.4g} N·s/m')
+                       f'device damping b = {b:.4g} N·s/m no stiffness is passive ({rule}); '
+                       f'lower the damping below {b:.4g} N·s/m')
     return False, (f'not passive at {rate:g} Hz: needs device damping '
                    f'{bound.required_damping:.4g} N·s/m > b = {b:.4g} N·s/m ({rule}); with '
                    f'B = {bv:g} N·s/m the largest passive stiffness is '
@@ -402,7 +407,7 @@ class WallExperiment:
     Sensing: ``quantize`` positions to the encoder resolution (``rig.ENCODER_RESOLUTION``);
     ``velocity`` 'difference' (backward difference of the sampled positions, Colgate's model),
     'filtered' (that difference through the first-order low-pass of cutoff
-    ``velocity_cutoff_hz``, the law of ``fivebar_daq.io_loop.VelocityFilter`` that the DAQ and
+    ``velocity_cutoff_hz``, ``fivebar_dynamics.sensing.VelocityFilter``, the law the DAQ and
     fake-hardware nodes publish) or 'plant' (the true joint velocity); ``delay_samples``
     periods between the sample a torque is computed from and the period it is held over.
     Colgate's model is 'difference' with delay 0; the ROS graph on fake_hardware_node is
@@ -518,10 +523,8 @@ def run_wall_contact(plant, rate_hz, stiffness, damping, experiment=None, contro
     if exp.velocity not in ('difference', 'filtered', 'plant'):
         raise ValueError("velocity must be 'difference', 'filtered' or 'plant', got "
                          f'{exp.velocity!r}')
-    alpha = velocity_filter_alpha(exp.velocity_cutoff_hz, rate)
-    qd_filt = np.zeros(2)
+    velocity_filter = VelocityFilter(exp.velocity_cutoff_hz)  # (checks the cutoff)
     kin = plant.kinematics
-    point = PointKinematics(kin)
     ctrl = controller if controller is not None else ForceController(kin)
     n, q0, qd0 = _start_state(kin, exp)
     offset = float(np.dot(n, exp.contact_point))
@@ -546,15 +549,14 @@ def run_wall_contact(plant, rate_hz, stiffness, damping, experiment=None, contro
     for i in range(steps):
         st = plant.state
         q_true = st.q
-        q_meas = np.round(q_true / res) * res if exp.quantize else q_true
+        q_meas = (np.array([quantize(float(v), res) for v in q_true]) if exp.quantize
+                  else q_true)
         if exp.velocity == 'plant':
             qd_meas = st.qd
+        elif exp.velocity == 'filtered':
+            qd_meas = velocity_filter.update(q_meas, period)
         else:
             qd_meas = np.zeros(2) if q_prev is None else (q_meas - q_prev) * rate
-            if exp.velocity == 'filtered':
-                if q_prev is not None:
-                    qd_filt = qd_filt + alpha * (qd_meas - qd_filt)
-                qd_meas = qd_filt
         q_prev = q_meas
         sample, why = ctrl.sample(q_meas, qd_meas)
         if sample is None:
@@ -566,7 +568,7 @@ def run_wall_contact(plant, rate_hz, stiffness, damping, experiment=None, contro
         saturated += out.limit_scale < 1.0
         queue.append(out.torque)
         plant.set_torque(queue.pop(0))
-        x, y = point.evaluate(float(q_true[0]), float(q_true[1]))[:2]
+        x, y = kin.point(float(q_true[0]), float(q_true[1]))[:2]
         p_true = (x - exp.contact_point[0], y - exp.contact_point[1])
         delta = offset - (n[0] * x + n[1] * y)
         times[i] = st.t

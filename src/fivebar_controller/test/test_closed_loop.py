@@ -1,21 +1,27 @@
 """
 The closed loop on the simulated device, as separate processes (issue 4, part B).
 
-fake_hardware_node, kinematics_node and pid_controller_node are started from their installed
-executables (as ``ros2 run`` would), the thesis step target is published with the QoS of
-``ros2 topic pub``, and the end-effector must settle within 0.5 mm with the thesis gains.
-The tests of this module share one graph and run in order; the last one kills the controller.
+fake_hardware_node and pid_controller_node are started from their installed executables (as
+``ros2 run`` would; the controller solves Cartesian targets itself, no kinematics_node), the
+thesis step target is published with the QoS of ``ros2 topic pub``, and the end-effector must
+settle within 0.5 mm with the thesis gains. The tests of this module share one graph and run
+in order; the controller's lifecycle is driven through its services, a later test kills the
+controller and the signal test starts a fresh one. The last tests start controllers with
+unusable parameters on their own.
 """
 
 import math
 import signal
 import time
 
-from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.params import RIG_SPEC
 from fivebar_kinematics.rig import THESIS_STEP_TARGET
-from fivebar_msgs.msg import ControllerState
+from fivebar_msgs.msg import ControllerState, RigParameters
+from fivebar_testing import harness as testing
 from geometry_msgs.msg import PointStamped
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -48,6 +54,12 @@ class Probe:
                                                      TOPIC_PUB_QOS)
         self.params = self.node.create_client(SetParameters,
                                               '/pid_controller_node/set_parameters')
+        self.change_state = self.node.create_client(ChangeState,
+                                                    '/pid_controller_node/change_state')
+        self.get_state = self.node.create_client(GetState, '/pid_controller_node/get_state')
+        self.rig = []
+        self.node.create_subscription(RigParameters, '/fivebar/rig_parameters',
+                                      self.rig.append, LATCHED_QOS)
 
     def spin(self, seconds):
         end = time.monotonic() + seconds
@@ -70,11 +82,25 @@ class Probe:
                 type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))))
         return testing.call_service(self.node, self.params, request, timeout=5.0).results
 
+    def transition(self, transition_id):
+        """Ask the controller for a lifecycle transition; return whether it succeeded."""
+        request = ChangeState.Request()
+        request.transition.id = transition_id
+        return testing.call_service(self.node, self.change_state, request,
+                                    timeout=10.0).success
+
+    def lifecycle_state(self):
+        return testing.call_service(self.node, self.get_state, GetState.Request(),
+                                    timeout=5.0).current_state.label
+
+
+CONTROLLER = 1  # index of the controller in the graph's processes
+
 
 @pytest.fixture(scope='module')
 def graph():
     with testing.node_graph(
-            [('fivebar_daq', 'fake_hardware_node'), ('fivebar_kinematics', 'kinematics_node'),
+            [('fivebar_daq', 'fake_hardware_node'),
              ('fivebar_controller', 'pid_controller_node')],
             Probe, lambda p: len(p.states) > 10 and len(p.joints) > 10) as graph:
         yield graph
@@ -98,9 +124,12 @@ def test_thesis_step_settles_within_half_a_millimetre(graph):
     def accepted():
         return bool(probe.states) and abs(probe.states[-1].target.y - target[1]) < 1e-9
 
-    # The IK round trip is asynchronous; re-publish until the controller shows the target.
+    # Re-publish until the controller shows the target (a new subscription may not be
+    # matched yet); the controller solves it with its own inverse kinematics.
     assert testing.republish_until(probe.node, lambda: probe.publish_target(*target),
-                                   accepted, 15), procs[2].log()
+                                   accepted, 15), procs[CONTROLLER].log()
+    assert 'new target (0.0400, 0.0731) m -> motor angles (155.86, 24.14) deg' in \
+        procs[CONTROLLER].log()
     np.testing.assert_allclose(probe.states[-1].desired, KIN.inverse(target), atol=1e-9)
 
     def settled():
@@ -172,18 +201,133 @@ def test_transient_local_joint_target_is_accepted(graph):
     pub.publish(msg)
     assert probe.spin_until(
         lambda: np.allclose(probe.states[-1].desired, [2.0, 0.8], atol=1e-12), 5), \
-        procs[2].log()[-2000:]
+        procs[CONTROLLER].log()[-2000:]
     np.testing.assert_allclose([probe.states[-1].target.x, probe.states[-1].target.y],
                                KIN.forward([2.0, 0.8]), atol=1e-12)
     probe.node.destroy_publisher(pub)
+
+
+def test_unreachable_target_is_refused_with_the_reason_and_the_previous_one_kept(graph):
+    probe, procs = graph
+    desired = list(probe.states[-1].desired)
+    target = (probe.states[-1].target.x, probe.states[-1].target.y)
+    probe.publish_target(0.04, 0.5)  # beyond the reach of both chains
+    assert procs[CONTROLLER].wait_for_log('target (0.0400, 0.5000) rejected', 10)
+    log = procs[CONTROLLER].log()
+    assert 'keeping the previous target' in log and 'reach' in log.split('rejected')[-1]
+    probe.spin(0.2)
+    np.testing.assert_allclose(probe.states[-1].desired, desired, atol=0)
+    assert (probe.states[-1].target.x, probe.states[-1].target.y) == target
+
+
+def test_rig_parameters_are_published_and_a_differing_peer_is_reported(graph):
+    probe, procs = graph
+    name = '/pid_controller_node'
+
+    def published():
+        return any(m.node == name for m in probe.rig)
+    assert probe.spin_until(published, 10)
+    mine = dict(zip(*next((m.names, m.values) for m in probe.rig if m.node == name)))
+    assert set(mine) == set(RIG_SPEC.names)
+    assert mine['volts_per_nm'] == 91.35 and mine['torque_limit'] == 0.1
+    assert 'rig parameters differ' not in procs[CONTROLLER].log()
+    # A peer running with another amplifier gain is reported by the controller.
+    pub = probe.node.create_publisher(RigParameters, '/fivebar/rig_parameters', LATCHED_QOS)
+    peer = RigParameters(node='/odd_peer', names=list(mine),
+                         values=[50.0 if n == 'volts_per_nm' else v for n, v in mine.items()])
+    pub.publish(peer)
+    assert procs[CONTROLLER].wait_for_log('rig parameters differ from /odd_peer', 10)
+    assert 'volts_per_nm 50.0 there vs 91.35 here' in procs[CONTROLLER].log()
+    probe.node.destroy_publisher(pub)
+
+
+def stamp_ns(msg):
+    """Return a message's header stamp in ns."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_deactivate_publishes_one_zero_command_and_stops_control(graph):
+    probe, procs = graph
+    probe.publish_target(0.02, 0.12)
+    assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.efforts[-1].effort), 10)
+    assert probe.transition(Transition.TRANSITION_DEACTIVATE)
+    done = probe.node.get_clock().now().nanoseconds
+    assert probe.lifecycle_state() == 'inactive'
+    probe.spin(1.0)  # an active controller would answer ~200 joint states in this window
+    assert not [m for m in probe.efforts if stamp_ns(m) > done]  # no control while inactive
+    assert not [s for s in probe.states if stamp_ns(s) > done]
+    last = max(probe.efforts, key=stamp_ns)
+    assert all(v == 0.0 for v in last.effort), last.effort  # the last command was zero
+    applied = [m for m in probe.joints if stamp_ns(m) > done]
+    assert len(applied) > 20 and all(v == 0.0 for m in applied for v in m.effort)
+    states = len(probe.states)
+    probe.publish_target(*THESIS_STEP_TARGET)
+    assert procs[CONTROLLER].wait_for_log('target ignored: the controller is inactive', 5)
+    # Activated again, it starts from scratch: no target, zero torque.
+    assert probe.transition(Transition.TRANSITION_ACTIVATE)
+    assert probe.spin_until(lambda: len(probe.states) > states + 20, 10)
+    recent = probe.states[-10:]
+    assert all(s.mode == 'position' and math.isnan(s.target.x) for s in recent)
+    assert all(v == 0.0 for s in recent for v in s.torque)
+    # Cleaned up and configured again: the same parameters, a working controller.
+    assert probe.transition(Transition.TRANSITION_DEACTIVATE)
+    assert probe.transition(Transition.TRANSITION_CLEANUP)
+    assert probe.lifecycle_state() == 'unconfigured'
+    assert probe.transition(Transition.TRANSITION_CONFIGURE)
+    assert probe.transition(Transition.TRANSITION_ACTIVATE)
+    assert testing.republish_until(probe.node, lambda: probe.publish_target(0.02, 0.12),
+                                   lambda: any(abs(v) > 1e-4 for v in probe.efforts[-1].effort),
+                                   10), procs[CONTROLLER].log()[-2000:]
 
 
 def test_killed_controller_leaves_the_watchdog_to_zero_the_torque(graph):
     probe, procs = graph
     probe.publish_target(0.02, 0.12)
     assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.joints[-1].effort), 10)
-    procs[2].stop(sig=signal.SIGKILL)
-    probe.spin(0.5)
-    recent = probe.joints[-20:]
-    assert len(recent) == 20
-    assert all(v == 0.0 for m in recent for v in m.effort), [m.effort for m in recent]
+    procs[CONTROLLER].stop(sig=signal.SIGKILL)
+    # the DAQ's watchdog (command_timeout 0.05 s) zeroes the output: every sample taken more
+    # than half a second after the kill has zero effort
+    after = probe.node.get_clock().now().nanoseconds + 500_000_000
+
+    def recent():
+        return [m for m in probe.joints if stamp_ns(m) > after]
+    assert probe.spin_until(lambda: len(recent()) >= 20, 10)
+    assert all(v == 0.0 for m in recent() for v in m.effort), [m.effort for m in recent()]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_signal_publishes_a_last_zero_command_and_exits_cleanly(graph, sig):
+    probe, procs = graph
+    procs[CONTROLLER].close()  # (killed by the test before, or stopped by the last run)
+    started = probe.node.get_clock().now().nanoseconds
+    procs[CONTROLLER] = testing.NodeProcess().start('fivebar_controller',
+                                                    'pid_controller_node')
+
+    def driving():  # the new controller's commands, not the last ones of the one before
+        last = probe.efforts[-1]
+        return stamp_ns(last) > started and any(abs(v) > 1e-4 for v in last.effort)
+    assert testing.republish_until(probe.node, lambda: probe.publish_target(0.02, 0.12),
+                                   driving, 20), procs[CONTROLLER].log()
+    code = procs[CONTROLLER].stop(sig=sig, timeout=10)
+    probe.spin(0.3)
+    log = procs[CONTROLLER].log()
+    assert code == 0 and not procs[CONTROLLER].killed, log[-2000:]
+    assert f'{signal.Signals(sig).name} received' in log
+    assert all(v == 0.0 for v in probe.efforts[-1].effort), probe.efforts[-1].effort
+    procs[CONTROLLER].close()
+
+
+@pytest.mark.parametrize('params,fragment', [
+    ({'kp': 1e308}, 'kp'),
+    ({'max_state_age': 0.0}, 'max_state_age'),
+    ({'torque_limit': 0.2}, 'clamp'),
+    ({'wall.stiffness': 500.0}, 'passivity bound'),
+])
+def test_unusable_start_values_exit_1_with_one_line(params, fragment):
+    testing.setup_test_domain()
+    with testing.NodeProcess() as proc:
+        proc.start('fivebar_controller', 'pid_controller_node', params=params)
+        assert testing.wait_for(lambda: proc.returncode is not None, 30), proc.log()
+        lines = [line for line in proc.log().splitlines() if line.strip()]
+        assert proc.returncode == 1, proc.log()
+        assert len(lines) == 1 and fragment in lines[0], lines

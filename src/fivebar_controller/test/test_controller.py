@@ -1,17 +1,22 @@
-"""Controller core: modes, targets, bad samples, bumpless switching (no ROS)."""
+"""Controller core: modes, targets, bad samples, bumpless switching, haptic settings (no ROS)."""
 
 import math
+import os
 
 from fivebar_controller import stability
-from fivebar_controller.controller import FiveBarController, HapticSetup
+from fivebar_controller.controller import FiveBarController
 from fivebar_controller.force import FrictionModel
+from fivebar_controller.haptic_setup import HapticSetup
 from fivebar_controller.haptics import VirtualWall
+from fivebar_controller.params import node_spec
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.params import RIG_SPEC
 from fivebar_kinematics.rig import HOME_ANGLES, THESIS_STEP_TARGET, TORQUE_LIMIT
 import numpy as np
 import pytest
+import yaml
 
 KIN = FiveBarKinematics()
 HOME = np.array(HOME_ANGLES)
@@ -252,3 +257,76 @@ def test_gravity_and_friction_feedforward_from_the_plant_parameters():
     friction = FrictionModel.from_params(PlantParams(**params)).friction_torque(qd)
     np.testing.assert_allclose(c.update(0.02, q, qd).torque, 0.5 * friction, rtol=1e-12)
     assert np.all(np.abs(friction) > 0)
+
+
+# ---------------------------------------------------------------------- the nodes' specs
+CONFIG = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'config')
+
+
+def test_every_number_of_the_spec_has_a_finite_physical_range():
+    spec = node_spec('position', inprocess=True)
+    for p in spec:
+        if p.numeric and p.choices is None:
+            assert math.isfinite(p.min) and math.isfinite(p.max), p.name
+    assert math.isfinite(spec['integral_limit'].default)
+    for name, bad in (('kp', 1e308), ('ki', -1.0), ('kd', math.inf), ('kaw', 1e9),
+                      ('integral_limit', math.inf), ('max_state_age', 0.0),
+                      ('max_state_age', 10.0), ('control_rate_hz', 0.0),
+                      ('control_rate_hz', 1e9), ('passivity.velocity_cutoff_hz', 0.0),
+                      ('passivity.velocity_cutoff_hz', 1e9), ('approach_speed', 0.0),
+                      ('state_decimation', 0), ('mode', 'hover'), ('wall.normal', [0.0, 0.0]),
+                      ('torque_limit', 0.2)):
+        with pytest.raises(ValueError, match=name.split('.')[0]):
+            spec.validate({name: bad})
+
+
+def test_from_values_builds_the_spec_defaults():
+    values = node_spec().validate({})
+    c = FiveBarController.from_values(values)
+    cfg = c.pid.config
+    assert (cfg.kp, cfg.ki, cfg.kd) == (values['kp'], values['ki'], values['kd'])
+    assert (cfg.derivative_on, cfg.anti_windup) == ('measurement', 'conditional')
+    assert cfg.integral_limit == values['integral_limit']
+    assert c.torque_limit == TORQUE_LIMIT == cfg.torque_limit
+    assert (c.mode, c.approach, c.switch_time) == ('position', 'step', 0.1)
+    assert c.kinematics.geometry == KIN.geometry
+    assert FiveBarController.from_values(node_spec('force').validate({})).mode == 'force'
+
+
+def test_voltage_and_torque_limit_come_from_the_rig_parameters():
+    # a lower gain lets more torque through the same clamp: 9.5 V / 50 V/(N·m) = 0.19 N·m
+    values = node_spec().validate({'volts_per_nm': 50.0, 'voltage_limit': 9.0,
+                                   'torque_limit': 0.15, 'kp': 10.0})
+    c = FiveBarController.from_values(values)
+    assert c.torque_limit == 0.15
+    assert c.set_target_point(THESIS_STEP_TARGET)[0]
+    step = c.update(0.0, HOME)
+    assert np.max(np.abs(step.torque)) == pytest.approx(0.15)
+    np.testing.assert_allclose(step.voltage, np.clip(50.0 * step.torque, -9.0, 9.0))
+    assert np.max(np.abs(c.zero().voltage)) == 0.0
+    with pytest.raises(ValueError, match='clamp'):
+        c.set_torque_limit(0.19)  # 9.0 V / 50 V/(N·m) = 0.18 N·m
+    assert c.torque_limit == 0.15
+
+
+def test_haptic_setup_from_values_refuses_a_start_value_outside_the_bound():
+    values = node_spec('force').validate({'wall.stiffness': 500.0})
+    with pytest.raises(ValueError, match='passivity bound'):
+        HapticSetup.from_values(KIN, values)
+    values = node_spec('force').validate({'plant.viscous_friction': [0.004, 0.004],
+                                          'wall.stiffness': 40.0})
+    setup = HapticSetup.from_values(KIN, values)  # five times the damping: five times K
+    np.testing.assert_array_equal(setup.joint_damping, [0.004, 0.004])
+    assert setup.settings['wall.stiffness'] == 40.0
+
+
+@pytest.mark.parametrize('name', ['pid_controller.yaml', 'thesis_exact.yaml',
+                                  'haptic_loop.yaml'])
+def test_config_files_are_valid_against_the_spec_and_retype_no_rig_value(name):
+    with open(os.path.join(CONFIG, name), encoding='utf-8') as stream:
+        values = yaml.safe_load(stream)['/**']['ros__parameters']
+    spec = node_spec(inprocess=True)
+    daq = {'rate_hz'} if name == 'haptic_loop.yaml' else set()  # the DAQ node's
+    assert set(values) - set(spec.names) == daq
+    assert not set(values) & set(RIG_SPEC.names)
+    spec.validate({k: v for k, v in values.items() if k not in daq})

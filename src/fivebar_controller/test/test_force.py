@@ -2,8 +2,7 @@
 
 import math
 
-from fivebar_controller.force import (ForceController, FrictionModel, PointKinematics,
-                                      singularity_scale)
+from fivebar_controller.force import ForceController, FrictionModel, singularity_scale
 from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.geometry import FiveBarGeometry
 from fivebar_kinematics.kinematics import FiveBarKinematics
@@ -35,18 +34,18 @@ theta_index = st.integers(min_value=0, max_value=len(THETAS) - 1)
 component = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
 
 
-def test_point_kinematics_matches_the_library():
-    point = PointKinematics(KIN)
+def test_sample_kinematics_match_the_library():
+    ctrl = ForceController(KIN)
     rng = np.random.default_rng(7)
     thetas = np.vstack((THETAS, rng.uniform((0.3, -0.3), (3.4, 2.7), (500, 2))))
     checked = 0
     for theta in thetas:
-        result = point.evaluate(*theta)
+        sample, why = ctrl.sample(theta)
         e = KIN.forward(theta)
         if not np.all(np.isfinite(e)):
-            assert result is None
+            assert sample is None and 'does not assemble' in why
             continue
-        x, y, jac, measures = result
+        (x, y), jac, measures = sample.position, sample.jacobian, sample.measures
         np.testing.assert_allclose((x, y), e, atol=1e-12)
         np.testing.assert_allclose(np.reshape(jac, (2, 2)), KIN.jacobian(theta), rtol=1e-10,
                                    atol=1e-12)

@@ -16,7 +16,7 @@ Sizes: the torque limit (~0.104 N·m) caps the force at about 1 N, and the passi
 import math
 import time
 
-from fivebar_controller.controller import HAPTIC_PARAMETERS
+from fivebar_controller.params import HAPTIC_SPEC
 from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES, TORQUE_LIMIT
@@ -196,7 +196,7 @@ def test_starts_in_force_mode_transparent_with_the_defaults(graph):
     assert all(s.mode == 'force' for s in recent)
     assert all(v == 0.0 for s in recent for v in s.torque)
     names = ['wall.stiffness', 'wall.damping', 'spring.stiffness', 'control_rate_hz']
-    assert probe.get(*names) == [HAPTIC_PARAMETERS[n][0] for n in names]
+    assert probe.get(*names) == [HAPTIC_SPEC[n].default for n in names]
 
 
 def test_out_of_bound_wall_and_bad_values_are_refused_and_change_nothing(graph):
@@ -361,7 +361,7 @@ def test_wall_penetration_is_force_over_stiffness_and_the_wall_never_pulls(graph
     assert y[-1] > WALL['wall.offset']  # off the wall
     probe.hand(0.0, 0.0)
     assert probe.set_atomically({'wall.enabled': False,
-                                 'wall.damping': HAPTIC_PARAMETERS['wall.damping'][0]}).successful
+                                 'wall.damping': HAPTIC_SPEC['wall.damping'].default}).successful
 
 
 def test_spring_displacement_is_resisted_with_stiffness_times_displacement(graph):

@@ -2,9 +2,9 @@
 The in-process haptic loop (haptic_loop_node) on the simulated device at 1 kHz.
 
 haptic_loop_node (fake_hardware_node + pid_controller_node in one process, the controller in
-the I/O thread) and kinematics_node (the IK service for Cartesian targets) run as processes
-from their installed executables; this process is the user and the hand. The tests of the
-module share one graph and run in order; the signal tests start their own.
+the I/O thread) runs as a process from its installed executable, alone: no kinematics_node (the
+controller solves Cartesian targets itself); this process is the user and the hand. The tests
+of the module share one graph and run in order; the signal tests start their own loop.
 
 Rates are checked loosely (> 800 Hz for a 1 kHz loop): a functional check that the loop runs at
 about 1 kHz, not a timing assertion (bench/bench_haptic_loop.py measures the timing).
@@ -276,7 +276,7 @@ def start_loop(proc, params=None):
 @pytest.fixture(scope='module')
 def graph():
     with testing.node_graph(
-            [start_loop, ('fivebar_kinematics', 'kinematics_node')],
+            [start_loop],
             Probe, lambda p: (len(p.states) > 100 and len(p.joints) > 100
                               and p.set_client.service_is_ready()),
             before_close=lambda p: p.hand(0.0, 0.0)) as graph:
@@ -287,15 +287,20 @@ def _error_mm(state):
     return 1000.0 * math.hypot(state.cartesian_error.x, state.cartesian_error.y)
 
 
-def test_thesis_step_settles_within_half_a_millimetre_at_1khz(graph):
+def test_thesis_step_settles_at_1khz_with_no_kinematics_node_running(graph):
+    """The thesis step as a Cartesian target: the controller's own IK, no service."""
     probe, procs = graph
     target = THESIS_STEP_TARGET
     assert all(v == 0.0 for s in probe.states[-50:] for v in s.torque)  # no target yet
+    assert 'kinematics_node' not in probe.node.get_node_names()
+    services = [name for name, _ in probe.node.get_service_names_and_types()]
+    assert not any(name.endswith('inverse_kinematics') for name in services), services
 
     def accepted():
         return bool(probe.states) and abs(probe.states[-1].target.y - target[1]) < 1e-9
 
-    # The IK round trip is asynchronous; re-publish until the controller shows the target.
+    # Re-publish until the controller shows the target (a new subscription may not be
+    # matched yet).
     assert testing.republish_until(probe.node, lambda: probe.publish_target(*target),
                                    accepted, 15), procs[0].log()
     np.testing.assert_allclose(probe.states[-1].desired, KIN.inverse(target), atol=1e-9)

@@ -49,7 +49,7 @@ def test_thesis_config_is_the_default_and_uses_rig_constants():
         assert config.kp == rig.THESIS_KP
         assert config.ki == rig.THESIS_KI
         assert config.kd == rig.THESIS_KD
-        assert config.torque_limit == rig.TORQUE_LIMIT
+        assert config.torque_limit == rig.MAX_TORQUE  # the thesis' ±9.5 V clamp
         assert config.derivative_on == 'error'
         assert config.derivative_filter_tau == 0.0
         assert config.anti_windup == 'none'
@@ -104,7 +104,7 @@ def test_first_call_has_no_derivative_kick_and_no_integration():
 
 
 def test_clamp_and_saturated_flags():
-    limit = rig.TORQUE_LIMIT
+    limit = rig.MAX_TORQUE
     pid = JointPid(PidConfig(kp=1.0, ki=0.0, kd=0.0))
     out = pid.update([0.5, -0.05], [0.0, 0.0], 0.0)
     np.testing.assert_allclose(out.torque, [limit, -0.05])
@@ -203,7 +203,7 @@ def test_anti_windup_keeps_the_integral_bounded_under_long_saturation():
     assert none[-1][0] == pytest.approx(0.5 * (len(none) - 1) * DT)
     # Kp·e alone does not saturate (0.03 < 0.104 N·m); Ki·I drives it into saturation at
     # I = (limit - Kp·e)/Ki ≈ 1.85 rad·s.
-    at_limit = (rig.TORQUE_LIMIT - 0.06 * 0.5) / 0.04
+    at_limit = (rig.MAX_TORQUE - 0.06 * 0.5) / 0.04
     assert none[-1][1]
     # Conditional integration stops within one step of reaching the limit.
     # Back-calculation settles where integrating e·dt balances the pull toward the clamp:
@@ -218,7 +218,7 @@ def test_anti_windup_keeps_the_integral_bounded_under_long_saturation():
         assert integrals[-1] == pytest.approx(steady, abs=0.5 * DT), mode
         # Flat at the end: no growth over the last 10 s.
         assert integrals[-1] - integrals[len(integrals) // 2] == pytest.approx(0.0, abs=1e-6)
-        assert history[-1][2] == pytest.approx(rig.TORQUE_LIMIT, rel=1e-3)  # still pushing
+        assert history[-1][2] == pytest.approx(rig.MAX_TORQUE, rel=1e-3)  # still pushing
     assert none[-1][0] > 5.0 * at_limit
 
 
@@ -310,19 +310,20 @@ def test_invalid_input_raises_and_changes_nothing(bad):
     for k in range(4):
         for controller in (pid, twin):
             controller.update([1.0, 2.0], [0.1 * k, 0.3], k * DT)
-    state = pid.state
+    integral, derivative = pid.integral, pid.derivative
     call = dict(desired=[1.0, 2.0], measured=[0.5, 0.5], t=4 * DT)
     call.update(bad)
     with pytest.raises(ValueError):
         pid.update(**call)
-    after = pid.state
-    np.testing.assert_array_equal(after.integral, state.integral)
-    np.testing.assert_array_equal(after.derivative, state.derivative)
-    np.testing.assert_array_equal(after.previous_measured, state.previous_measured)
-    assert after.previous_time == state.previous_time
+    np.testing.assert_array_equal(pid.integral, integral)
+    np.testing.assert_array_equal(pid.derivative, derivative)
+    # the previous sample and its time are unchanged too: the next step equals the twin's
+    # (derivative on measurement, no velocity given: it differences the previous measurement)
     a = pid.update([1.0, 2.0], [0.5, 0.5], 4 * DT)
     b = twin.update([1.0, 2.0], [0.5, 0.5], 4 * DT)
     np.testing.assert_array_equal(a.torque, b.torque)
+    np.testing.assert_array_equal(a.derivative, b.derivative)
+    assert a.dt == b.dt
 
 
 def test_nonpositive_dt_holds_integral_and_derivative():
@@ -338,7 +339,6 @@ def test_nonpositive_dt_holds_integral_and_derivative():
         np.testing.assert_allclose(held.torque, expected)
         np.testing.assert_allclose(held.error, [0.6, 0.7])
         assert np.all(np.isfinite(held.torque))
-    assert pid.state.previous_time == 1.0 + DT
     # The next good sample is differenced and integrated against the last accepted one.
     nxt = pid.update([1.0, 1.0], [0.15, 0.25], 1.0 + 2 * DT)
     assert nxt.stepped and nxt.dt == pytest.approx(DT)
@@ -371,43 +371,23 @@ def test_set_config_keeps_integral_and_the_jump_is_what_the_gains_imply():
     assert np.all(np.abs(pid.integral) <= 0.001)
 
 
-def test_preload_for_torque_makes_the_next_output_match():
-    config = PidConfig(kp=0.06, ki=[0.04, 0.0], kd=0.01)
-    pid = JointPid(config)
-    for k in range(10):
-        pid.update([1.0, 1.0], [0.1 * k, 0.0], k * DT)
-    error = np.array([0.2, -0.1])
-    predicted = pid.preload_for_torque([0.05, 0.05], error)
-    assert not pid.state.initialized
-    out = pid.update([1.0, 1.0], 1.0 - error, 100.0)
-    assert out.torque[0] == pytest.approx(0.05, rel=1e-12)
-    np.testing.assert_allclose(out.torque, predicted, rtol=1e-12)
-    assert out.torque[1] == pytest.approx(0.06 * -0.1)  # Ki = 0: cannot be matched
-    # With a measured-velocity derivative, the expected derivative is accounted for.
-    pid = JointPid(config.replace(ki=0.04, derivative_on='measurement'))
-    pid.preload_for_torque([0.03, -0.02], error, derivative=[-0.5, 0.25])
-    out = pid.update([1.0, 1.0], 1.0 - error, 0.0, measured_velocity=[0.5, -0.25])
-    np.testing.assert_allclose(out.torque, [0.03, -0.02], rtol=1e-12)
-    with pytest.raises(ValueError):
-        pid.preload_for_torque([math.nan, 0.0], error)
-
-
 def test_reset_forgets_history_and_can_preset_the_integral():
     pid = JointPid(PidConfig(kp=1.0, ki=1.0, kd=1.0, torque_limit=100.0))
     pid.update([0.0, 0.0], [0.0, 0.0], 0.0)
     pid.update([1.0, 1.0], [0.0, 0.0], DT)
     pid.reset(integral=[0.5, -0.5])
-    state = pid.state
-    assert not state.initialized and state.previous_time is None
-    np.testing.assert_array_equal(state.integral, [0.5, -0.5])
+    np.testing.assert_array_equal(pid.integral, [0.5, -0.5])
     out = pid.update([2.0, 2.0], [0.0, 0.0], 0.0)  # an earlier stamp is fine after reset
+    assert not out.stepped and out.dt == 0.0  # a first call: the history was forgotten
     np.testing.assert_array_equal(out.derivative, [0.0, 0.0])
     np.testing.assert_allclose(out.torque, [2.5, 1.5])
     with pytest.raises(ValueError):
         pid.reset(integral=[1.0, 2.0, 3.0])
     with pytest.raises(ValueError):
         pid.reset(integral=[math.inf, 0.0])
-    assert pid.state.initialized  # the failed resets changed nothing
+    # the failed resets changed nothing: the next sample is stepped from the last one
+    np.testing.assert_array_equal(pid.integral, [0.5, -0.5])
+    assert pid.update([2.0, 2.0], [0.0, 0.0], DT).stepped
     pid.reset()
     np.testing.assert_array_equal(pid.integral, [0.0, 0.0])
 
@@ -456,12 +436,12 @@ def test_property_output_is_finite_and_within_the_limit(modes, gains, tau, steps
         out = pid.update([desired, -desired], [measured, 0.0], t,
                          measured_velocity=[velocity, -velocity])
         assert np.all(np.isfinite(out.torque)) and np.all(np.isfinite(out.torque_unclamped))
-        assert np.all(np.abs(out.torque) <= rig.TORQUE_LIMIT)
+        assert np.all(np.abs(out.torque) <= rig.MAX_TORQUE)
         np.testing.assert_array_equal(out.saturated,
-                                      np.abs(out.torque_unclamped) > rig.TORQUE_LIMIT)
+                                      np.abs(out.torque_unclamped) > rig.MAX_TORQUE)
         np.testing.assert_array_equal(out.torque, np.clip(out.torque_unclamped,
-                                                          -rig.TORQUE_LIMIT,
-                                                          rig.TORQUE_LIMIT))
+                                                          -rig.MAX_TORQUE,
+                                                          rig.MAX_TORQUE))
 
 
 def test_per_joint_filter_and_integral_limit():
