@@ -17,6 +17,7 @@ import glob
 import importlib.util
 import os
 import sys
+import time
 import types
 
 from ament_index_python.packages import get_package_share_directory
@@ -298,26 +299,36 @@ def start_as_launched(proc, node, context, extra=()):
     proc.start(node.kwargs['package'], node.kwargs['executable'], args=args + list(extra))
 
 
+def _call(node, proc, client, request, deadline):
+    """Call a service of ``proc``'s node, again after a lost request, until ``deadline``."""
+    while True:
+        try:
+            return testing.call_service(node, client, request, timeout=5.0)
+        except TimeoutError:
+            # a request sent before the new server matched (the graph may still show the
+            # previous process of that name) is lost: ask again while the node runs
+            if not proc.alive() or time.monotonic() > deadline:
+                raise
+
+
 def _node_parameters(node, proc, names, timeout=30.0):
     """Return (listed names, {name: ParameterValue}) of ``proc``'s node once it lists ``names``."""
     name = proc.name
+    deadline = time.monotonic() + timeout
     lister = node.create_client(ListParameters, f'/{name}/list_parameters')
     getter = node.create_client(GetParameters, f'/{name}/get_parameters')
     try:
-        assert testing.wait_for(lambda: lister.service_is_ready() or not proc.alive(),
-                                timeout), proc.log()
-        assert proc.alive(), proc.log()
         listed = set()
 
         def lists_them():
             nonlocal listed
-            listed = set(testing.call_service(node, lister, ListParameters.Request(),
-                                              timeout=timeout).result.names)
+            listed = set(_call(node, proc, lister, ListParameters.Request(),
+                               deadline).result.names)
             return set(names) <= listed
         testing.wait_for(lists_them, timeout, interval=0.2)  # a lifecycle node may declare late
         request = GetParameters.Request()
         request.names = list(names)
-        values = testing.call_service(node, getter, request, timeout=timeout).values
+        values = _call(node, proc, getter, request, deadline).values
     finally:
         node.destroy_client(lister)
         node.destroy_client(getter)

@@ -49,11 +49,18 @@ def test_session_in_a_namespace(session):
     def accepted():
         if abs(inside[-1].target.y - 0.0731) < 1e-12:
             return True
-        pub.publish(msg)  # the IK answer is asynchronous: repeat until the target shows
+        pub.publish(msg)  # a late subscription may miss one: repeat until the target shows
         return False
-    # The Cartesian target needs the IK service, which must be found inside the namespace too.
+    # A Cartesian target reaches the namespaced controller and shows in its state.
     assert testing.spin_until(node, accepted, 20), procs[2].log()[-2000:]
     assert not outside, 'the namespaced controller published in the root namespace'
     names = {name for name, _ in node.get_topic_names_and_types()}
-    assert {f'{NS}/joint_states', f'{NS}/fivebar/effort_command'} <= names
-    assert '/joint_states' not in names
+    assert {f'{NS}/joint_states', f'{NS}/fivebar/effort_command',
+            f'{NS}/fivebar/rig_parameters'} <= names
+    assert '/joint_states' not in names and '/fivebar/rig_parameters' not in names
+
+    def services():
+        return {name for name, _ in node.get_service_names_and_types()}
+    kinematics = {f'{NS}/fivebar/inverse_kinematics', f'{NS}/fivebar/forward_kinematics'}
+    assert testing.spin_until(node, lambda: kinematics <= services(), 10), services()
+    assert '/fivebar/inverse_kinematics' not in services()
