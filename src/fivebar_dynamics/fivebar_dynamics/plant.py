@@ -9,21 +9,19 @@ joints follow from the loop closure. The equations of motion are
 with M assembled from the mass, centre-of-mass position and inertia of the four links, an
 optional point mass at the end-effector and the rotor inertia of both (direct-drive) motors.
 
-Kinematics (derived from the same loop closure as `FiveBarKinematics.jacobian`). With
-A = O + l1·u(θ1), B = C + l4·u(θ2), E = A + l2·u(ψ2) = B + l3·u(ψ3), u(φ) = (cos φ, sin φ),
-n(φ) = (−sin φ, cos φ) and D = sin(ψ3 − ψ2):
-
-    l2 ψ̇2 n(ψ2) − l3 ψ̇3 n(ψ3) = Ḃ − Ȧ = l4 θ̇2 n(θ2) − l1 θ̇1 n(θ1)
-
-projected on u(ψ3) and u(ψ2) gives dψ/dq in closed form,
-
-    ∂ψ2/∂θ1 = −l1 n(θ1)·u(ψ3) / (l2 D)     ∂ψ2/∂θ2 = l4 n(θ2)·u(ψ3) / (l2 D)
-    ∂ψ3/∂θ1 = −l1 n(θ1)·u(ψ2) / (l3 D)     ∂ψ3/∂θ2 = l4 n(θ2)·u(ψ2) / (l3 D)
-
-and differentiating once more with q̈ = 0 gives the velocity-product angular accelerations
+Kinematics: the loop closure is `fivebar_kinematics.kinematics.make_chain` (its module docstring
+has the derivation): positions A, B, E, the distal directions u(ψ2), u(ψ3), D = sin(ψ3 − ψ2),
+dψ/dq and the Jacobian J, in plain floats, with the plant's ``min_distal_sine`` floor and the
+continuation through unassembled postures. The hot loop calls it once per substep
+(`FiveBarPlant.chain`) and writes no kinematics of its own but the second-order terms:
+differentiating the loop closure once more with q̈ = 0 gives the velocity-product angular
+accelerations (u(φ) = (cos φ, sin φ), n(φ) = (−sin φ, cos φ))
 
     ψ̈2⁰ = r·u(ψ3) / (l2 D),  ψ̈3⁰ = r·u(ψ2) / (l3 D),
-    r = l1 θ̇1² u(θ1) − l4 θ̇2² u(θ2) + l2 ψ̇2² u(ψ2) − l3 ψ̇3² u(ψ3).
+    r = l1 θ̇1² u(θ1) − l4 θ̇2² u(θ2) + l2 ψ̇2² u(ψ2) − l3 ψ̇3² u(ψ3),
+
+with D, here as in dψ/dq and J, the guarded ±max(|D|, min_distal_sine); the external force acts
+through that same J, so its power balances against the inertia built from the same ratios.
 
 Inertia. Each link i has mass m_i, first moment S_i = m_i c_i and second moment
 K_i = I_i + m_i c_i² about its proximal joint (c_i: distance of the centre of mass from that
@@ -31,10 +29,8 @@ joint along the link). M = Σ m_i J_ciᵀ J_ci + I_i J_ωiᵀ J_ωi, written wit
 Coriolis/centripetal vector C(q, q̇) q̇ is computed with Kane's method as the generalized
 inertia force of the velocity-product accelerations (the accelerations of every body at q̈ = 0):
 this is the same vector as the Christoffel form ½(∂M/∂q …) for a holonomic system, and the test
-suite checks it against Christoffel symbols from central differences of M. Because the
-scalar hot loop re-implements the closed forms of the kinematics library with plain floats (a
-numpy call on a 2-vector costs more than the whole formula), the tests also check the positions,
-distal angles and Jacobian against `FiveBarKinematics`.
+suite checks it against Christoffel symbols from central differences of M, and checks that the
+plant's loop closure agrees with the library's array functions.
 
 Friction, per motor joint: viscous b·q̇ plus a stick-slip Coulomb model (Karnopp, resolved at
 velocity level). A joint whose speed is below ``stick_velocity``, or whose speed the kinetic
@@ -66,7 +62,7 @@ from typing import Optional, Tuple
 from fivebar_parameters.spec import ParameterError
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
-from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.kinematics import FiveBarKinematics, make_chain
 import numpy as np
 
 from .params import PLANT_SPEC
@@ -233,7 +229,9 @@ class FiveBarPlant:
                 raise ValueError(f'PlantParams.link_com[{i}] = {c} m lies beyond link {i + 1} '
                                  f'(length {length} m)')
         self._l = (g.l0, g.l1, g.l2, g.l3, g.l4)
-        self._mode = float(g.fk_mode)
+        #: the loop closure the dynamics evaluate: ``make_chain`` of the geometry with the
+        #: ``min_distal_sine`` floor (plain floats; see ``fivebar_kinematics.kinematics``)
+        self.chain = make_chain(g, p.min_distal_sine, continuation=True)
         m1, m2, m3, m4 = p.link_mass
         c1, c2, c3, c4 = p.link_com
         i1, i2, i3, i4 = p.link_inertia
@@ -309,8 +307,7 @@ class FiveBarPlant:
         """
         q1, q2 = _finite_pair('q', rig.HOME_ANGLES if q is None else q)
         v1, v2 = _finite_pair('qd', (0.0, 0.0) if qd is None else qd)
-        e = self.kinematics.forward(np.array((q1, q2)))
-        if not np.all(np.isfinite(e)):
+        if self.kinematics.point(q1, q2) is None:
             raise ValueError(f'the mechanism cannot assemble at q = ({q1}, {q2}) rad')
         self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
         self._steps = 0
@@ -411,12 +408,9 @@ class FiveBarPlant:
         closure over plain-float constants (the hot loop of the plant); ``gravity`` and
         ``stops`` False leave gravity, or the stops and guards, out (for inspection).
         """
-        l0, l1, l2, l3, l4 = self._l
-        mode = self._mode
+        _, l1, l2, l3, l4 = self._l
         p = self.params
-        floor = p.min_distal_sine
-        l2sq = l2 * l2
-        l2l3 = l2 * l2 - l3 * l3
+        chain = self.chain
         inv_l2 = 1.0 / l2
         inv_l3 = 1.0 / l3
         s1_, s2_, s3_, s4_ = self._s
@@ -442,52 +436,13 @@ class FiveBarPlant:
         cs = p.stop_damping
         ke = p.elbow_stop_stiffness
         ce = p.elbow_stop_damping
-        cos = math.cos
-        sin = math.sin
-        sqrt = math.sqrt
 
         def dynamics(q1, q2, v1, v2, fx, fy):
-            c1 = cos(q1)
-            s1 = sin(q1)
-            c4 = cos(q2)
-            s4 = sin(q2)
-            ax = l1 * c1
-            ay = l1 * s1
-            bx = l0 + l4 * c4
-            by = l4 * s4
-            wx = bx - ax
-            wy = by - ay
-            d2 = wx * wx + wy * wy
-            d = sqrt(d2)
-            if d < 1e-9:
-                d = 1e-9
-            inv_d = 1.0 / d
-            along = (l2l3 + d2) * 0.5 * inv_d
-            h2 = l2sq - along * along
-            sh = mode * sqrt(h2) * inv_d if h2 > 0.0 else 0.0
-            ad = along * inv_d
-            # distal link directions u2 = u(ψ2), u3 = u(ψ3)
-            u2x = (ad * wx - sh * wy) * inv_l2
-            u2y = (ad * wy + sh * wx) * inv_l2
-            u3x = (ax + l2 * u2x - bx) * inv_l3
-            u3y = (ay + l2 * u2y - by) * inv_l3
-            dd = u2x * u3y - u2y * u3x  # sin(ψ3 − ψ2)
-            if -floor < dd < floor:
-                dd = floor if dd >= 0.0 else -floor
-            # n(θ)·u with n(θ) = (−sin θ, cos θ)
-            n1u3 = c1 * u3y - s1 * u3x
-            n4u3 = c4 * u3y - s4 * u3x
-            n1u2 = c1 * u2y - s1 * u2x
-            n4u2 = c4 * u2y - s4 * u2x
-            r2 = inv_l2 / dd
-            r3 = inv_l3 / dd
-            a21 = -l1 * n1u3 * r2
-            a22 = l4 * n4u3 * r2
-            a31 = -l1 * n1u2 * r3
-            a32 = l4 * n4u2 * r3
-            # u1·u2 (= n1·n2), u4·u3 (= n4·n3)
-            u1u2 = c1 * u2x + s1 * u2y
-            u4u3 = c4 * u3x + s4 * u3y
+            # the loop closure (fivebar_kinematics.kinematics.make_chain, with the plant's
+            # floor on D): n1u2 = n(θ1)·u(ψ2) = sin(ψ2 − θ1), u1u2 = u(θ1)·u(ψ2), n4u3 and
+            # u4u3 the same at B; a_ij = ∂ψi/∂θj; J the end-effector Jacobian
+            (c1, s1, c4, s4, ax, ay, bx, by, d, _, _, u2x, u2y, u3x, u3y, _, n1u2, u1u2,
+             n4u3, u4u3, dd, a21, a22, a31, a32, j00, j01, j10, j11) = chain(q1, q2)
             # mass matrix
             t2 = s2l1 * u1u2
             t3 = s3l4 * u4u3
@@ -509,21 +464,20 @@ class FiveBarPlant:
                 p3 = l3 * w3s
                 rx = p1 * c1 - p4 * c4 + p2 * u2x - p3 * u3x
                 ry = p1 * s1 - p4 * s4 + p2 * u2y - p3 * u3y
-                al2 = (rx * u3x + ry * u3y) * r2
-                al3 = (rx * u2x + ry * u2y) * r3
-                q2a = -p1 * (s1 * u2x - c1 * u2y) * s2_  # S2 a_A⁰·n2
-                q3b = -p4 * (s4 * u3x - c4 * u3y) * s3_  # S3 a_B⁰·n3
+                al2 = (rx * u3x + ry * u3y) * (inv_l2 / dd)
+                al3 = (rx * u2x + ry * u2y) * (inv_l3 / dd)
+                q2a = p1 * n1u2 * s2_  # S2 a_A⁰·n2
+                q3b = p4 * n4u3 * s3_  # S3 a_B⁰·n3
                 ka2 = k2_ * al2 + q2a
                 ka3 = k3_ * al3 + q3b
                 f1 = -(ka2 * a21 + s2l1 * (al2 * u1u2 - w2s * n1u2) + ka3 * a31)
                 f2 = -(ka2 * a22 + ka3 * a32 + s3l4 * (al3 * u4u3 - w3s * n4u3))
             else:
                 f1 = f2 = 0.0
-            # external force at E: J_E = [l1 n1 + l2 a21 n2, l2 a22 n2]
+            # external force at E: Jᵀ F
             if fx or fy:
-                n2f = (u2x * fy - u2y * fx) * l2
-                f1 += l1 * (c1 * fy - s1 * fx) + a21 * n2f
-                f2 += a22 * n2f
+                f1 += j00 * fx + j10 * fy
+                f2 += j01 * fx + j11 * fy
             if gravity_on:
                 gn2 = (u2x * gy - u2y * gx) * s2_
                 gn3 = (u3x * gy - u3y * gx) * s3_
@@ -540,6 +494,9 @@ class FiveBarPlant:
                 f2 += min(0.0, -ks * (q2 - hi2) - cs * v2)
             # elbow-distance guard (push only), d|AB|/dq = (−l1 w·n1, l4 w·n4)/d
             if d < dlo or d > dhi:
+                wx = bx - ax
+                wy = by - ay
+                inv_d = 1.0 / d
                 e1 = -l1 * (c1 * wy - s1 * wx) * inv_d
                 e2 = l4 * (c4 * wy - s4 * wx) * inv_d
                 ddot = e1 * v1 + e2 * v2
@@ -619,24 +576,23 @@ class FiveBarPlant:
     def potential_energy(self, q=None) -> float:
         """Return gravity potential (zero at the base line O–C) plus stop-spring energy (J)."""
         q1, q2 = self._q_or_state(q)
-        e, a, b, psi2, psi3 = self.kinematics._forward_full(np.array((q1, q2)))
+        (c1, s1, c2, s2, ax, ay, bx, by, d, _, _, u2x, u2y, u3x, u3y, *_) = self.chain(q1, q2)
         v = 0.0
         if self._gravity_on:
             # V = −g · (first moment of every body about O)
             s1_, s2_, s3_, s4_ = self._s
             m4 = self.params.link_mass[3]
             l0 = self._l[0]
-            mom_x = (s1_ * math.cos(q1) + self._m2 * a[0] + s2_ * math.cos(psi2)
-                     + m4 * l0 + s4_ * math.cos(q2) + self._m3 * b[0] + s3_ * math.cos(psi3))
-            mom_y = (s1_ * math.sin(q1) + self._m2 * a[1] + s2_ * math.sin(psi2)
-                     + s4_ * math.sin(q2) + self._m3 * b[1] + s3_ * math.sin(psi3))
+            mom_x = (s1_ * c1 + self._m2 * ax + s2_ * u2x
+                     + m4 * l0 + s4_ * c2 + self._m3 * bx + s3_ * u3x)
+            mom_y = (s1_ * s1 + self._m2 * ay + s2_ * u2y
+                     + s4_ * s2 + self._m3 * by + s3_ * u3y)
             v -= self._gx * mom_x + self._gy * mom_y
         k = self.params.stop_stiffness
         lo1, hi1, lo2, hi2 = self._lims
         for value, lo, hi in ((q1, lo1, hi1), (q2, lo2, hi2)):
             over = (lo - value) if value < lo else (value - hi) if value > hi else 0.0
             v += 0.5 * k * over * over
-        d = float(np.hypot(*(b - a)))
         over = (self._dlo - d) if d < self._dlo else (d - self._dhi) if d > self._dhi else 0.0
         v += 0.5 * self.params.elbow_stop_stiffness * over * over
         return v

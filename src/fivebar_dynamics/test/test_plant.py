@@ -5,6 +5,7 @@ import math
 from fivebar_dynamics.plant import FiveBarPlant, PlantError, PlantParams
 from fivebar_kinematics import rig
 from fivebar_kinematics.geometry import FiveBarGeometry
+from fivebar_kinematics.kinematics import CHAIN_FIELDS, FiveBarKinematics
 import numpy as np
 import pytest
 
@@ -18,7 +19,10 @@ POSTURES = [(math.pi / 2, math.pi / 2), (math.radians(155.86), math.radians(24.1
 def _bodies(plant, q):
     """Return the COM of links 1..4 and E, and the absolute angles of links 1..4."""
     kin = plant.kinematics
-    e, a, b, psi2, psi3 = kin._forward_full(np.asarray(q, dtype=float))
+    q = np.asarray(q, dtype=float)
+    e = kin.forward(q)
+    a, b = kin.elbows(q)
+    psi2, psi3 = kin.distal_angles(q)
     c = plant.params.link_com
     g = plant.geometry
 
@@ -122,6 +126,70 @@ def test_external_force_gives_the_same_acceleration_as_the_joint_torque(q):
     b.step(1)
     assert np.allclose(a.state.qd, b.state.qd, rtol=1e-10, atol=1e-12)
     assert np.abs(a.state.qd).max() > 0.0
+
+
+def test_the_dynamics_take_their_kinematics_from_the_library_chain():
+    # one home: the hot loop calls plant.chain, the library's make_chain with the plant's floor
+    plant = FiveBarPlant()
+    for dyn in (plant._dyn, plant._dyn_bare, plant._dyn_gravity):
+        cells = dict(zip(dyn.__code__.co_freevars, dyn.__closure__))
+        assert cells['chain'].cell_contents is plant.chain
+    assert plant.chain.__code__ is plant.kinematics.chain.__code__
+
+
+@pytest.mark.parametrize('geometry', [FiveBarGeometry(),
+                                      FiveBarGeometry(l0=0.1, l1=0.07, l2=0.13, l3=0.11,
+                                                      l4=0.09)])
+def test_plant_chain_agrees_with_the_scalar_home_and_the_array_layer(geometry):
+    plant = FiveBarPlant(geometry=geometry)
+    kin = FiveBarKinematics(geometry)
+    floor = plant.params.min_distal_sine
+    rng = np.random.default_rng(17)
+    thetas = rng.uniform((0.0, -1.0), (math.pi + 0.5, math.pi), (2000, 2))
+    # and postures where the distal links are nearly collinear (|D| below the plant's floor)
+    many = rng.uniform((-math.pi, -math.pi), (2 * math.pi, 2 * math.pi), (200000, 2))
+    near = many[np.abs(kin.chain_arrays(many)['sin_d']) < floor][:100]
+    assert len(near) >= 20
+    thetas = np.concatenate((thetas, near))
+    arrays = kin.chain_arrays(thetas)
+    guard = CHAIN_FIELDS.index('sin_d_guarded')
+    below = 0
+    for i, (t1, t2) in enumerate(thetas):
+        mine = plant.chain(t1, t2)
+        assert len(mine) == len(CHAIN_FIELDS) and all(math.isfinite(v) for v in mine)
+        home = kin.chain(t1, t2)
+        if home is None:  # not assembled: the plant continues, the array layer says NaN
+            assert np.isnan(arrays['x'][i])
+            continue
+        assert mine[:guard] == home[:guard]  # positions and angles: the same function
+        sin_d = home[CHAIN_FIELDS.index('sin_d')]
+        scale = 1.0
+        if abs(sin_d) < floor:  # the plant's guard: ±floor instead of D in the ratios
+            below += 1
+            scale = abs(sin_d) / floor
+            assert mine[guard] == math.copysign(floor, sin_d)
+        for name, value in zip(CHAIN_FIELDS, mine):
+            expected = arrays[name][i]
+            if name in ('dpsi2_dt1', 'dpsi2_dt2', 'dpsi3_dt1', 'dpsi3_dt2'):
+                expected = expected * scale
+            elif name == 'sin_d_guarded' and scale != 1.0:
+                continue
+            elif name.startswith('j') and scale != 1.0:
+                continue  # below
+            assert abs(value - expected) <= 1e-12 * max(1.0, abs(expected)), (name, i)
+        if scale != 1.0:  # J = [l1 n(θ1) + l2 ∂ψ2/∂θ1 n(ψ2), l2 ∂ψ2/∂θ2 n(ψ2)], guarded ratios
+            v = dict(zip(CHAIN_FIELDS, mine))
+            l1, l2 = geometry.l1, geometry.l2
+            n1 = np.array((-v['s1'], v['c1']))
+            n2 = np.array((-v['u2y'], v['u2x']))
+            jac = np.column_stack((l1 * n1 + l2 * v['dpsi2_dt1'] * n2, l2 * v['dpsi2_dt2'] * n2))
+            np.testing.assert_allclose((v['j00'], v['j01'], v['j10'], v['j11']), jac.reshape(4),
+                                       rtol=1e-12, atol=1e-12)
+    assert below >= 20  # the guard was exercised
+    # and the plant's accessors are the library's array functions
+    q = thetas[0]
+    np.testing.assert_array_equal(plant.jacobian(q), kin.jacobian(q))
+    np.testing.assert_array_equal(plant.end_effector(q), kin.forward(q))
 
 
 def test_end_effector_and_jacobian_come_from_the_kinematics_library():

@@ -5,7 +5,9 @@ Benchmark of the kinematics library and the kinematics node (prints figures, ass
 * vectorized forward/inverse kinematics and Jacobian over N (default 10^6) configurations of
   the reachable workspace, in points per second (goal: >= 5e6 FK/s);
 * scalar call latency (µs per call) of ``forward``, ``inverse``, ``jacobian``,
-  ``solve_forward`` and ``solve_inverse``;
+  ``solve_forward`` and ``solve_inverse`` (the array functions and the checked calls on one
+  configuration), and of the plain-float path: ``chain`` (``make_chain``, the loop closure the
+  plant's hot loop calls) and ``point`` (derived from it, the control loops' fast path);
 * when the workspace is sourced (``fivebar_msgs`` importable and ``kinematics_node`` installed):
   service round-trip latency p50/p99 over ``--calls`` (default 1000) calls of each service,
   against a node this script starts itself with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and
@@ -80,7 +82,10 @@ def library_figures(n_points):
     ]
     t = [math.radians(90.0), math.radians(90.0)]
     p = [0.04, 0.0731]
-    for name, fn in (('forward', lambda: kin.forward(t)),
+    t1, t2 = t
+    for name, fn in (('chain (plain floats)', lambda: kin.chain(t1, t2)),
+                     ('point (plain floats)', lambda: kin.point(t1, t2)),
+                     ('forward', lambda: kin.forward(t)),
                      ('inverse', lambda: kin.inverse(p)),
                      ('jacobian', lambda: kin.jacobian(t)),
                      ('solve_forward', lambda: kin.solve_forward(t)),

@@ -3,7 +3,7 @@
 import math
 
 from fivebar_kinematics.geometry import FiveBarGeometry, GeometryError
-from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.kinematics import CHAIN_FIELDS, FiveBarKinematics, make_chain
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -66,6 +66,85 @@ def test_vectorized_matches_scalar():
         np.testing.assert_allclose(KIN.jacobian(theta[i]), jac[i], rtol=0, atol=1e-15)
     back = KIN.inverse(pts)
     assert back.shape == (50, 2)
+
+
+GEOMETRIES = [
+    FiveBarGeometry(),
+    FiveBarGeometry(elbow1=-1, elbow2=1, fk_mode=-1, theta1_min=DEG(-20), theta2_max=DEG(200)),
+    FiveBarGeometry(l0=0.1, l1=0.07, l2=0.13, l3=0.11, l4=0.09),  # l2 != l3: no symmetry
+    FiveBarGeometry(l2=0.1, l3=0.1),  # short distal links: a large part does not assemble
+]
+
+
+def _close(a, b, tol=1e-12):
+    """Return True when a and b agree to tol, relative to their size when above 1."""
+    return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
+
+
+@pytest.mark.parametrize('geometry', GEOMETRIES)
+def test_scalar_chain_point_and_array_layer_agree(geometry):
+    # One home for the closed forms: make_chain (plain floats), FiveBarKinematics.point derived
+    # from it, and the array layer (chain_arrays, the same expressions on arrays) agree to
+    # 1e-12 at random configurations, assembled or not.
+    kin = FiveBarKinematics(geometry)
+    rng = np.random.default_rng(3)
+    thetas = rng.uniform((-math.pi, -math.pi), (2 * math.pi, 2 * math.pi), (3000, 2))
+    arrays = kin.chain_arrays(thetas)
+    assert set(arrays) == set(CHAIN_FIELDS)
+    fwd, jac = kin.forward(thetas), kin.jacobian(thetas)
+    psi, measures = kin.distal_angles(thetas), kin.singularity_measures(thetas)
+    assembled = np.all(np.isfinite(fwd), axis=-1)
+    assert assembled.mean() > 0.3
+    if geometry.l2 + geometry.l3 < geometry.l0 + geometry.l1 + geometry.l4:
+        assert assembled.mean() < 0.95  # and the configurations that do not assemble
+    for i, (t1, t2) in enumerate(thetas):
+        values = kin.chain(t1, t2)
+        point = kin.point(t1, t2)
+        if not assembled[i]:
+            assert values is None and point is None
+            continue
+        assert len(values) == len(CHAIN_FIELDS)
+        for name, value in zip(CHAIN_FIELDS, values):
+            assert type(value) is float, name
+            assert _close(value, arrays[name][i]), (name, value, arrays[name][i])
+        x, y, j, meas, psi2, psi3 = point
+        assert all(_close(u, v) for u, v in zip((x, y), fwd[i]))
+        assert all(_close(u, v) for u, v in zip(j, jac[i].reshape(4)))
+        assert all(_close(u, v) for u, v in zip(meas, measures[i]))
+        assert _close(psi2, psi[i, 0]) and _close(psi3, psi[i, 1])
+
+
+def test_chain_floor_and_continuation():
+    geometry = FiveBarGeometry()
+    plain = make_chain(geometry)
+    floor = 0.05
+    guarded = make_chain(geometry, floor, continuation=True)
+    index = {name: i for i, name in enumerate(CHAIN_FIELDS)}
+    ratios = ('dpsi2_dt1', 'dpsi2_dt2', 'dpsi3_dt1', 'dpsi3_dt2', 'j00', 'j01', 'j10', 'j11')
+    # distal links nearly collinear (|AB| close to l2 + l3): D below the floor
+    near = plain(DEG(179), DEG(1))
+    sin_d = near[index['sin_d']]
+    assert 0.0 < abs(sin_d) < floor
+    held = guarded(DEG(179), DEG(1))
+    assert held[:index['sin_d_guarded']] == near[:index['sin_d_guarded']]  # true D reported
+    assert held[index['sin_d_guarded']] == math.copysign(floor, sin_d)
+    for name in ratios[:4]:  # ∝ 1/D: scaled by D/floor
+        assert held[index[name]] == pytest.approx(near[index[name]] * abs(sin_d) / floor,
+                                                  rel=1e-12)
+    # away from the singularity the floor changes nothing
+    assert guarded(DEG(90), DEG(90)) == plain(DEG(90), DEG(90))
+    # not assembled: None from the library's chain, a finite continuation from the plant's
+    for l2, l3, theta in ((0.1, 0.1, (DEG(180), DEG(0))), (0.2, 0.05, (DEG(90), DEG(90))),
+                          (0.1, 0.1, (math.nan, 0.0))):
+        short = FiveBarGeometry(l2=l2, l3=l3)
+        assert make_chain(short)(*theta) is None
+        assert FiveBarKinematics(short).point(*theta) is None
+        assert np.all(np.isnan(FiveBarKinematics(short).forward(theta)))
+        if all(math.isfinite(v) for v in theta):
+            values = make_chain(short, floor, continuation=True)(*theta)
+            assert all(math.isfinite(v) for v in values)
+    with pytest.raises(ValueError):
+        make_chain(geometry, 1.5)
 
 
 def test_unassembled_configuration_gives_nan_in_array_layer():
