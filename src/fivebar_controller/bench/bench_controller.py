@@ -29,12 +29,14 @@ try:
     from fivebar_controller.controller import FiveBarController
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
-    for rel in ('..', '../../fivebar_kinematics', '../../fivebar_daq'):
+    for rel in ('..', '../../fivebar_kinematics', '../../fivebar_dynamics',
+                '../../fivebar_parameters', '../../fivebar_analysis', '../../fivebar_daq'):
         sys.path.insert(0, os.path.join(here, rel))
     from fivebar_controller.controller import FiveBarController
 
 from fivebar_controller.haptics import SpringDamper, VirtualWall  # noqa: I100
 from fivebar_analysis.offline import simulate_step
+from fivebar_controller.params import CONTROLLER_SPEC, node_spec
 from fivebar_controller.pid import PidConfig
 from fivebar_daq.sim_hardware import SimulatedHardware
 from fivebar_kinematics import rig
@@ -68,13 +70,13 @@ def controller_cases(kin):
     c = FiveBarController(kin, PidConfig.thesis())
     c.set_target_point(target)
     yield 'position, thesis law (error derivative)', c
-    c = FiveBarController(kin, PidConfig(derivative_on='measurement',
-                                         anti_windup='conditional'))
+    c = FiveBarController.from_values(node_spec().validate({}), kin)
     c.set_target_point(target)
     yield 'position, node default (measurement derivative, anti-windup)', c
-    c = FiveBarController(kin, PidConfig.thesis(), approach='min_jerk', approach_speed=1e-4)
+    slowest = CONTROLLER_SPEC['approach_speed'].min  # (1 mm/s)
+    c = FiveBarController(kin, PidConfig.thesis(), approach='min_jerk', approach_speed=slowest)
     c.update(0.0, rig.HOME_ANGLES, (0.0, 0.0))
-    c.set_target_point(target)  # a path far longer than the benchmark: IK on every sample
+    c.set_target_point(target)  # a path longer than the benchmark (225 s): IK on every sample
     yield 'position, minimum-jerk approach (IK per sample)', c
     c = FiveBarController(kin, mode='force')
     c.set_force_command((0.5, -0.3))

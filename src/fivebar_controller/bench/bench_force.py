@@ -31,9 +31,9 @@ try:
     from fivebar_controller.force import ForceController
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
-    for path in (os.path.join(here, '..'), os.path.join(here, '..', '..', 'fivebar_kinematics'),
-                 os.path.join(here, '..', '..', 'fivebar_daq')):
-        sys.path.insert(0, path)
+    for rel in ('..', '../../fivebar_kinematics', '../../fivebar_dynamics',
+                '../../fivebar_parameters', '../../fivebar_analysis', '../../fivebar_daq'):
+        sys.path.insert(0, os.path.join(here, rel))
     from fivebar_controller.force import ForceController
 
 from fivebar_controller.haptics import (HapticScene, SpringDamper,  # noqa: I100

@@ -39,18 +39,19 @@ try:
     from fivebar_controller.controller import FiveBarController
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
-    for path in (os.path.join(here, '..'), os.path.join(here, '..', '..', 'fivebar_kinematics'),
-                 os.path.join(here, '..', '..', 'fivebar_daq')):
-        sys.path.insert(0, path)
+    for rel in ('..', '../../fivebar_kinematics', '../../fivebar_dynamics',
+                '../../fivebar_parameters', '../../fivebar_analysis', '../../fivebar_daq'):
+        sys.path.insert(0, os.path.join(here, rel))
     from fivebar_controller.controller import FiveBarController
 
 from fivebar_controller import stability  # noqa: I100
-from fivebar_controller.controller import HAPTIC_PARAMETERS, HapticSetup
+from fivebar_controller.haptic_setup import HapticSetup
+from fivebar_controller.params import HAPTIC_SPEC
 from fivebar_dynamics.plant import FiveBarPlant
 from fivebar_kinematics.kinematics import FiveBarKinematics
 
 #: The node's default wall, and a push of the simulated hand into it.
-DEFAULT = {name: default for name, (default, _) in HAPTIC_PARAMETERS.items()}
+DEFAULT = HAPTIC_SPEC.defaults()
 PUSH = 0.3  # N
 
 

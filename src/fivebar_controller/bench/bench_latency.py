@@ -3,9 +3,10 @@
 Benchmark: joint-state → effort-command latency on the full simulated graph (prints figures).
 
 For each loop rate (``--rates``, default 200 Hz and 1 kHz) the bench starts
-fake_hardware_node (``rate_hz``), kinematics_node and pid_controller_node as processes (the
-installed executables, a ROS domain of their own, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
-via ``fivebar_testing.harness``), publishes the thesis step target and, in this separate
+fake_hardware_node (``rate_hz``) and pid_controller_node (which solves the target itself) as
+processes (the installed executables, a ROS domain of their own,
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, via ``fivebar_testing.harness``), publishes the
+thesis step target and, in this separate
 process, subscribes to ``/joint_states`` and ``/fivebar/effort_command``. The effort command
 is stamped with the stamp of the joint state it answers (the ROS time the DAQ took right
 before its encoder read), so
@@ -110,14 +111,13 @@ def bench_rate(rate_hz, duration, warmup, domain):
     """Run the graph at ``rate_hz`` and return the figures."""
     import rclpy
     env = testing.ros_env(domain)
-    procs = [testing.NodeProcess(), testing.NodeProcess(), testing.NodeProcess()]
+    procs = [testing.NodeProcess(), testing.NodeProcess()]
     rclpy.init()
     rec = None
     try:
         procs[0].start('fivebar_daq', 'fake_hardware_node',
                        params={'rate_hz': float(rate_hz)}, env=env)
-        procs[1].start('fivebar_kinematics', 'kinematics_node', env=env)
-        procs[2].start('fivebar_controller', 'pid_controller_node', env=env)
+        procs[1].start('fivebar_controller', 'pid_controller_node', env=env)
         rec = Recorder(rclpy)
         ok = testing.wait_for(lambda: (rec.spin(0.05) or True) and rec.seen['effort_command']
                               > 20, timeout=30.0, interval=0.0)

@@ -23,8 +23,8 @@ try:
     from fivebar_controller.pid import JointPid, PidConfig
 except ImportError:  # run from a source checkout without the workspace sourced
     here = os.path.dirname(os.path.abspath(__file__))
-    sys.path.insert(0, os.path.join(here, '..'))
-    sys.path.insert(0, os.path.join(here, '..', '..', 'fivebar_kinematics'))
+    for rel in ('..', '../../fivebar_kinematics', '../../fivebar_parameters'):
+        sys.path.insert(0, os.path.join(here, rel))
     from fivebar_controller.pid import JointPid, PidConfig
 
 from fivebar_kinematics import rig  # noqa: I100 (imported after the path fallback above)
