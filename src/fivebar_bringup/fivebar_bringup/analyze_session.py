@@ -141,7 +141,13 @@ def step_metrics_row(session, step, rate, voltage_limit=rig.VOLTAGE_LIMIT, ss_wi
     f = cs.fields
     measured = f['measured'][sl]
     desired = f['desired'][sl] if 'desired' in f else None
-    theta_target = desired[-1] if desired is not None else np.full(2, np.nan)
+    theta_target = np.full(2, np.nan)
+    if desired is not None:
+        # the last state that has desired angles (a controller that stops publishes a final
+        # state without any: it does not define the step's joint target)
+        finite = np.flatnonzero(np.all(np.isfinite(desired), axis=1))
+        if finite.size:
+            theta_target = desired[finite[-1]]
     ee = f['end_effector'][sl, :2] if 'end_effector' in f else None
     have_ee = ee is not None and np.all(np.isfinite(step.target))
     voltage = f.get('voltage')

@@ -186,6 +186,25 @@ def test_partial_session_is_analysed_as_far_as_it_goes(tmp_path, capsys, sim):
     assert 'step 1:' in stdout
 
 
+def test_a_final_state_without_angles_does_not_spoil_the_last_step(tmp_path, capsys, sim):
+    """A controller that stops publishes a last state with NaN angles: the metrics hold."""
+    last = {k: v.copy() for k, v in sim.items()}
+    for key in ('theta', 'goal', 'err', 'ee'):
+        last[key] = last[key].astype(float)
+        last[key][-1] = np.nan
+    whole = tmp_path / 'whole'
+    run_main(capsys, write_bag(tmp_path / 'bag0', sim), '--out', whole, '--no-plots')
+    code, _, _ = run_main(capsys, write_bag(tmp_path / 'bag', last), '--out', tmp_path / 'out',
+                          '--no-plots')
+    assert code == 0
+    expected = json.loads((whole / 'metrics.json').read_text())['steps'][1]
+    second = json.loads((tmp_path / 'out' / 'metrics.json').read_text())['steps'][1]
+    assert second['target_theta1_deg'] == pytest.approx(expected['target_theta1_deg'])
+    for key in ('theta1_ss_error_deg', 'ss_error_deg', 'rise_time_s', 'settling_time_s'):
+        assert second[key] is not None, (key, second['reasons'])
+        assert second[key] == pytest.approx(expected[key], rel=0.05, abs=1e-3), key
+
+
 def test_steps_from_the_target_topic(tmp_path, capsys, sim):
     """Without a target in controller_state, the steps come from /fivebar/target."""
     bag = write_bag(tmp_path / 'bag', sim, target_in_state=False)
