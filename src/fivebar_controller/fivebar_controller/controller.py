@@ -2,9 +2,10 @@
 The fivebar controller core: position (PID) and force (haptic) modes, no ROS.
 
 :class:`FiveBarController` is what ``pid_controller_node`` and ``force_controller_node`` wrap and
-what the offline gain study drives directly, so the node and the study run the same code. One
-call of :meth:`FiveBarController.update` per joint-state sample returns a :class:`ControlStep`
-holding the torque to send and everything ``fivebar_msgs/ControllerState`` carries.
+what the offline runs (``fivebar_analysis.offline``, the gain study) drive directly, so the node
+and the study run the same code. One call of :meth:`FiveBarController.update` per joint-state
+sample returns a :class:`ControlStep` holding the torque to send and everything
+``fivebar_msgs/ControllerState`` carries.
 
 Modes:
 

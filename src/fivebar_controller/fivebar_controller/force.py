@@ -50,7 +50,7 @@ import numpy as np
 
 from fivebar_kinematics.rig import TORQUE_LIMIT
 
-from .params import SINGULARITY_POLICIES
+from .params import HAPTIC_SPEC, SINGULARITY_POLICIES
 
 __all__ = ['ForceController', 'ForceOutput', 'FrictionModel', 'KinematicSample',
            'SINGULARITY_POLICIES', 'singularity_scale']
@@ -204,7 +204,8 @@ class ForceController:
     the device's dissipation, which the stability of walls relies on).
     """
 
-    def __init__(self, kinematics, torque_limit=TORQUE_LIMIT, singularity_policy='scale',
+    def __init__(self, kinematics, torque_limit=TORQUE_LIMIT,
+                 singularity_policy=HAPTIC_SPEC['singularity_policy'].default,
                  compensation=None, gravity_gain=1.0, friction_gain=1.0):
         """Validate the settings (ValueError with a one-line reason)."""
         self.kinematics = kinematics

@@ -317,6 +317,32 @@ def test_signal_publishes_a_last_zero_command_and_exits_cleanly(graph, sig):
     procs[CONTROLLER].close()
 
 
+def test_without_autostart_the_controller_waits_unconfigured_for_its_transitions(graph):
+    probe, procs = graph
+    procs[CONTROLLER].close()
+    started = probe.node.get_clock().now().nanoseconds
+    seen = len(probe.rig)
+    procs[CONTROLLER] = testing.NodeProcess().start('fivebar_controller', 'pid_controller_node',
+                                                    params={'autostart': False})
+    # up when its rig values arrive (the services of the controller before may still be known)
+    assert probe.spin_until(lambda: any(m.node == '/pid_controller_node'
+                                        for m in probe.rig[seen:]), 20), procs[CONTROLLER].log()
+    assert probe.spin_until(lambda: probe.get_state.service_is_ready(), 20)
+    assert probe.lifecycle_state() == 'unconfigured'
+    probe.publish_target(0.02, 0.12)
+    probe.spin(0.5)
+    assert not [m for m in probe.efforts if stamp_ns(m) > started]
+    assert probe.transition(Transition.TRANSITION_CONFIGURE)
+    assert probe.lifecycle_state() == 'inactive'
+    assert probe.transition(Transition.TRANSITION_ACTIVATE)
+
+    def driving():
+        last = probe.efforts[-1]
+        return stamp_ns(last) > started and any(abs(v) > 1e-4 for v in last.effort)
+    assert testing.republish_until(probe.node, lambda: probe.publish_target(0.02, 0.12),
+                                   driving, 20), procs[CONTROLLER].log()
+
+
 @pytest.mark.parametrize('params,fragment', [
     ({'kp': 1e308}, 'kp'),
     ({'max_state_age': 0.0}, 'max_state_age'),

@@ -9,7 +9,7 @@ end-effector) and records ``/fivebar/controller_state``, ``/joint_states`` and
 ``/fivebar/effort_command``. The tests share one graph and run in order (each one leaves the
 hand at zero and its effects off).
 
-Sizes: the torque limit (~0.104 N·m) caps the force at about 1 N, and the passivity bound at
+Sizes: the torque limit (0.1 N·m) caps the force at about 1 N, and the passivity bound at
 200 Hz keeps the stiffness at about ten newtons per metre, so the penetrations are centimetres.
 """
 
@@ -17,6 +17,7 @@ import math
 import time
 
 from fivebar_controller.params import HAPTIC_SPEC
+from fivebar_parameters.spec import plain
 from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES, TORQUE_LIMIT
@@ -107,7 +108,7 @@ class Probe:
         request = GetParameters.Request()
         request.names = list(names)
         response = testing.call_service(self.node, self.get_client, request, timeout=10.0)
-        return [_plain(parameter_value_to_python(v)) for v in response.values]
+        return [plain(parameter_value_to_python(v)) for v in response.values]
 
     # -- commands --------------------------------------------------------------------------
     @staticmethod
@@ -132,11 +133,6 @@ class Probe:
         msg.name = list(JOINT_NAMES)
         msg.position = [float(v) for v in theta]
         self.target_pub.publish(msg)
-
-
-def _plain(value):
-    """Return a parameter value as plain Python (arrays as lists)."""
-    return value.tolist() if hasattr(value, 'tolist') else value
 
 
 def ee(state):

@@ -23,6 +23,8 @@ from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.rig import JOINT_NAMES, THESIS_STEP_TARGET
 from fivebar_msgs.msg import ControllerState
 from geometry_msgs.msg import PointStamped, WrenchStamped
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 import numpy as np
 import pytest
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -79,6 +81,7 @@ class Probe:
         self.set_client = self.node.create_client(SetParameters, f'/{NODE}/set_parameters')
         self.atomic_client = self.node.create_client(SetParametersAtomically,
                                                      f'/{NODE}/set_parameters_atomically')
+        self.change_state = self.node.create_client(ChangeState, f'/{NODE}/change_state')
         self.estop_client = self.node.create_client(Trigger, '/fivebar/estop')
         self.reset_client = self.node.create_client(Trigger, '/fivebar/reset')
 
@@ -107,6 +110,13 @@ class Probe:
 
     def trigger(self, client):
         return testing.call_service(self.node, client, Trigger.Request(), timeout=10.0)
+
+    def transition(self, transition_id):
+        """Ask the in-process controller for a lifecycle transition; return the success."""
+        request = ChangeState.Request()
+        request.transition.id = transition_id
+        return testing.call_service(self.node, self.change_state, request,
+                                    timeout=10.0).success
 
     def publish_target(self, x, y):
         msg = PointStamped()
@@ -380,6 +390,27 @@ def test_estop_zeroes_the_output_and_reset_resumes(graph):
     assert any(abs(v) > 1e-4 for s in states for v in s.torque)  # the law still asks
     assert probe.trigger(probe.reset_client).success
     assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.joints[-1].effort), 10)
+
+
+def test_deactivated_controller_leaves_the_output_to_the_daq_and_resumes(graph):
+    probe, procs = graph
+    assert drive(probe)
+    assert probe.transition(Transition.TRANSITION_DEACTIVATE)
+    done = probe.now()
+    # one zero answer, then none: the DAQ's watchdog (command_timeout 0.05 s) keeps it at zero
+    count = len(probe.diagnostics)
+    assert probe.spin_until(lambda: len(probe.diagnostics) > count + 1, 10)
+    first = probe.last_diagnostics()
+    count = len(probe.diagnostics)
+    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    second = probe.last_diagnostics()
+    assert int(second['cycles']) > int(first['cycles']) + 500
+    assert second['controller_answers'] == first['controller_answers']  # no more answers
+    joints = [m for m in probe.joints if seconds(m) > done + 0.1]
+    assert len(joints) > 200 and all(v == 0.0 for m in joints for v in m.effort)
+    assert not [s for s in probe.states if seconds(s) > done]  # no controller_state either
+    assert probe.transition(Transition.TRANSITION_ACTIVATE)
+    assert drive(probe), procs[0].log()[-2000:]  # from scratch: the target is published again
 
 
 def test_wall_at_1khz_penetration_is_force_over_stiffness(graph):
