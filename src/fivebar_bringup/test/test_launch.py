@@ -1,5 +1,5 @@
 """
-The launch files, checked without ros2launch (not installable here).
+The launch files, checked with recording stand-ins for launch/launch_ros (and for real).
 
 The launch and launch_ros modules are replaced by recording stand-ins, so the files are
 imported and ``generate_launch_description`` runs exactly as it would under ``ros2 launch``
@@ -10,12 +10,14 @@ a declared argument, and every parameter name they set is one the started node r
 declares, with the values really applied. The nodes are started with their parameter files in
 the launch file's order, as launch_ros passes them (``--params-file`` each), so rcl's own
 precedence decides: a params_file wins over the package defaults, a launch argument wins only
-when it is given (issue 9, item 5).
+when it is given (issue 9, item 5). Where the real ``ros2 launch`` is installed, the last
+test checks that precedence through it as well.
 """
 
 import glob
 import importlib.util
 import os
+import shutil
 import sys
 import time
 import types
@@ -415,3 +417,22 @@ def test_params_file_wins_over_launch_defaults(stub_launch, probe, tmp_path, exe
         got = _python(values[key])
     # no argument: the user's file wins over every default; an argument given wins over it
     assert got == pytest.approx(float(argument) if given else in_file), proc.log()
+
+
+REAL_LAUNCH = shutil.which('ros2') is not None and importlib.util.find_spec('launch_ros')
+
+
+@pytest.mark.skipif(not REAL_LAUNCH, reason='no ros2 launch (ros2cli + launch_ros) here')
+@pytest.mark.parametrize('given', [False, True])
+def test_real_launch_params_file_wins_over_launch_defaults(probe, tmp_path, given):
+    """The same through the real ``ros2 launch`` (a whole simulated session)."""
+    params_file = _user_file(tmp_path, '/**/pid_controller_node', {'kp': 0.05})
+    command = ['ros2', 'launch', 'fivebar_bringup', 'sim.launch.py',
+               f'params_file:={params_file}'] + (['kp:=0.07'] if given else [])
+    with testing.NodeProcess('pid_controller_node') as proc:
+        proc.start_command(command)
+        _, values = _node_parameters(probe, proc, ['kp'], timeout=60.0)
+        got = _python(values['kp'])
+        rc = proc.stop()
+        assert rc == 0 and not proc.killed, proc.log()
+    assert got == pytest.approx(0.07 if given else 0.05)
