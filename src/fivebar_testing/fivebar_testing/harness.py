@@ -37,8 +37,6 @@ import tempfile
 import time
 import warnings
 
-from fivebar_parameters.spec import plain
-
 DOMAIN_ID_MIN = 10
 DOMAIN_ID_MAX = 100
 LOCK_PATTERN = '/tmp/fivebar-ros-domain-{}.lock'
@@ -164,12 +162,16 @@ def write_params_file(params, path):
     Write ``params`` as a ROS 2 parameter file for every node (``/**: ros__parameters:``).
 
     Values may be numpy scalars or arrays and tuples (written as plain numbers and lists).
+    The harness imports no fivebar package (every package's tests use it), so the conversion
+    is here and not fivebar_parameters.spec.plain's.
     """
     import yaml
     values = {}
     for name, value in dict(params).items():
-        value = plain(value)
-        values[name] = [plain(item) for item in value] if isinstance(value, list) else value
+        value = value.tolist() if hasattr(value, 'tolist') else value
+        if isinstance(value, (list, tuple)):
+            value = [v.tolist() if hasattr(v, 'tolist') else v for v in value]
+        values[name] = value
     with open(path, 'w', encoding='utf-8') as stream:
         yaml.safe_dump({'/**': {'ros__parameters': values}}, stream, default_flow_style=False)
     return path
