@@ -38,8 +38,15 @@ _TYPES = {
     'str[]': ParameterType.PARAMETER_STRING_ARRAY,
 }
 
-#: Longest reason written to the log for a refused change.
+#: Longest reason written to the log for a refused change (a log line stays a line).
 MAX_LOG_CHARS = 300
+#: Longest reason returned to the caller (the reply carries the whole reason, still bounded).
+MAX_REPLY_CHARS = 2000
+
+
+def short_text(text: str, limit: int) -> str:
+    """Return ``text`` cut to ``limit`` characters (with '...')."""
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def descriptor(param) -> ParameterDescriptor:
@@ -145,9 +152,9 @@ class SpecParameters:
         return SetParametersResult(successful=True)
 
     def _refuse(self, reason: str) -> SetParametersResult:
-        text = reason if len(reason) <= MAX_LOG_CHARS else reason[:MAX_LOG_CHARS - 3] + '...'
-        self._node.get_logger().warning(f'parameter change refused: {text}')
-        return SetParametersResult(successful=False, reason=text)
+        self._node.get_logger().warning(
+            f'parameter change refused: {short_text(reason, MAX_LOG_CHARS)}')
+        return SetParametersResult(successful=False, reason=short_text(reason, MAX_REPLY_CHARS))
 
     def _on_post_set(self, parameters) -> None:
         with self._lock:
