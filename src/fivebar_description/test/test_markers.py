@@ -244,3 +244,8 @@ def test_geometry_of_other_devices():
     segments = mk.workspace_outline(FiveBarKinematics(g), 0.003)
     points = np.array([p for s in segments for p in s])
     assert (points[:, 0] >= xmin).all() and (points[:, 0] <= xmax).all()
+
+
+def test_readme_parameter_table_is_the_spec():
+    with open(os.path.join(HERE, '..', 'README.md'), encoding='utf-8') as f:
+        assert LINKAGE_NODE_SPEC.markdown() in f.read()
