@@ -12,17 +12,29 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Run flake8 (ament_flake8 configuration, max line length 99) over the package."""
+"""
+Run flake8 (ament_flake8 configuration, max line length 99) over the package.
 
-from ament_flake8.main import main_with_errors
+In a fresh interpreter: flake8 forks worker processes, and a fork of a pytest process in which
+earlier tests created rclpy nodes (DDS threads, handles) can crash in the child's garbage
+collection and hang the pool.
+"""
+
+from pathlib import Path
+import subprocess
+import sys
+
 import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent
+SCRIPT = ('import sys; from ament_flake8.main import main_with_errors; '
+          'rc, errors = main_with_errors(argv=[]); print("\\n".join(errors)); sys.exit(rc)')
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
     """Every Python file of the package passes flake8."""
-    rc, errors = main_with_errors(argv=[])
-    assert rc == 0, \
-        'Found %d code style errors / warnings:\n' % len(errors) + \
-        '\n'.join(errors)
+    proc = subprocess.run([sys.executable, '-c', SCRIPT], cwd=PACKAGE, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, f'flake8 errors:\n{proc.stdout}\n{proc.stderr}'
