@@ -7,6 +7,7 @@ plain rclpy node named ``pid_controller_node`` that declares the haptic-scene pa
 (wall.*, spring.*), so the scene markers are tested without the real controller.
 """
 
+import itertools
 import math
 import os
 import signal
@@ -31,6 +32,7 @@ READY = 'linkage view ready'
 NODE_TIMEOUT = 30.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RUNS = itertools.count()
 SCENE = {'wall.enabled': True, 'wall.normal': [0.0, 1.0], 'wall.offset': 0.17,
          'wall.stiffness': 8.0, 'spring.enabled': True, 'spring.anchor': [0.04, 0.16]}
 
@@ -177,6 +179,8 @@ def test_four_joint_angles(probe, node_proc, sec, theta):
 
 
 def test_bad_joint_states_are_dropped_with_one_warning(probe, node_proc):
+    good = joint_state(2000, ['theta1', 'theta2'], [DEG(90), DEG(90)])
+    assert probe.publish_until(probe.joint_pub, good, lambda: angles_for(probe, 2000))
     bad = [
         joint_state(2001, ['theta1'], [DEG(90)]),
         joint_state(2002, ['theta1', 'theta2'], [DEG(90), math.nan]),
@@ -184,6 +188,7 @@ def test_bad_joint_states_are_dropped_with_one_warning(probe, node_proc):
         joint_state(2004, ['theta1', 'theta1', 'theta2'], [1.0, 1.0, 1.0]),
         joint_state(2005, ['theta1', 'theta2'], [math.inf, DEG(90)]),
     ]
+    before = node_proc.log().count('joint state ignored')
     for msg in bad:
         probe.joint_pub.publish(msg)
     after = joint_state(2010, ['theta1', 'theta2'], [DEG(90), DEG(90)])
@@ -192,8 +197,9 @@ def test_bad_joint_states_are_dropped_with_one_warning(probe, node_proc):
     assert node_proc.alive(), node_proc.log()
     assert all(angles_for(probe, sec) is None for sec in range(2001, 2006))
     assert node_proc.wait_for_log('joint state ignored', 5.0), node_proc.log()
-    # five bad messages in well under the throttle period: one warning line
-    assert node_proc.log().count('joint state ignored') == 1, node_proc.log()
+    # five bad messages in well under the throttle period: one warning line (none if one
+    # went out less than the period ago)
+    assert node_proc.log().count('joint state ignored') <= before + 1, node_proc.log()
 
 
 # ---------------------------------------------------------------------- markers
@@ -212,7 +218,8 @@ def _xy(point):
 
 
 def test_markers_appear(probe, node_proc):
-    path = [(0.04, 0.1931 - 0.002 * k) for k in range(5)]
+    x = 0.04 + 0.003 * next(RUNS)  # a path of its own each time (the trail keeps the last)
+    path = [(x, 0.1931 - 0.002 * k) for k in range(5)]
     for ee in path:
         msg = controller_state(ee)
 
@@ -224,14 +231,15 @@ def test_markers_appear(probe, node_proc):
     def complete():
         trail = probe.shown('trail')
         return (all(probe.shown(ns) for ns in ('target', 'force', 'workspace'))
-                and trail is not None and len(trail.points) == len(path))
+                and trail is not None and len(trail.points) >= len(path)
+                and _xy(trail.points[-1]) == pytest.approx(path[-1], abs=1e-12))
     assert probe.spin_until(complete), (sorted(probe.latest), node_proc.log())
     target = probe.shown('target')
     assert target.header.frame_id == 'fivebar_base' and target.type == Marker.SPHERE
     assert _xy(target.pose.position) == pytest.approx((0.04, 0.0731))
     trail = probe.shown('trail')
     assert trail.type == Marker.LINE_STRIP
-    assert [c for p in trail.points for c in _xy(p)] == \
+    assert [c for p in trail.points[-len(path):] for c in _xy(p)] == \
         pytest.approx([c for p in path for c in p], abs=1e-12)
     force = probe.shown('force')
     assert force.type == Marker.ARROW
