@@ -121,25 +121,40 @@ def test_start_values_are_validated_and_yaml_integers_are_accepted_for_floats(ro
 
 
 def test_rig_consensus_reports_a_peer_with_other_values(ros):
+    # c in a context (DDS participant) of its own, as a node of another process: a late
+    # reader in the same participant is not given the latched samples of that participant
+    other = rclpy.Context()
+    rclpy.init(context=other)
     a = _node(ros, 'rig_a')
     b = _node(ros, 'rig_b')
-    c = _node(ros, 'rig_c')
+    c = _node(other, 'rig_c')
     executor = SingleThreadedExecutor(context=ros)
-    for n in (a, b, c):
+    executor_c = SingleThreadedExecutor(context=other)
+    for n in (a, b):
         executor.add_node(n)
+    executor_c.add_node(c)
+
+    class Both:
+        def spin_once(self, timeout_sec):
+            executor.spin_once(timeout_sec=timeout_sec / 2)
+            executor_c.spin_once(timeout_sec=timeout_sec / 2)
+
+    spin = Both()
     try:
         ca = RigConsensus(a, {'l1': 0.08, 'volts_per_nm': 91.35})
         RigConsensus(b, {'l1': 0.08, 'volts_per_nm': 91.35})
         # c starts later with another gain: transient local, so a sees it and c sees a
         cc = RigConsensus(c, {'l1': 0.08, 'volts_per_nm': 90.0})
         assert testing.spin_until(a, lambda: '/rig_c' in ca.mismatches and
-                                  '/rig_a' in cc.mismatches, 10.0, executor=executor)
+                                  '/rig_a' in cc.mismatches, 20.0, executor=spin)
         assert 'volts_per_nm' in ca.mismatches['/rig_c']
         assert '/rig_b' not in ca.mismatches
         cc.publish({'l1': 0.08, 'volts_per_nm': 91.35})  # c follows: the report clears
-        assert testing.spin_until(a, lambda: '/rig_c' not in ca.mismatches, 10.0,
-                                  executor=executor)
+        assert testing.spin_until(a, lambda: '/rig_c' not in ca.mismatches, 20.0,
+                                  executor=spin)
     finally:
         executor.shutdown()
+        executor_c.shutdown()
         for n in (a, b, c):
             n.destroy_node()
+        rclpy.shutdown(context=other)

@@ -180,6 +180,7 @@ class RigConsensus:
 
     TOPIC = 'fivebar/rig_parameters'
     TOLERANCE = 1e-12
+    READER_DEPTH = 100
 
     def __init__(self, node, values: Mapping[str, float]):
         """Create the publisher and subscription and publish ``values``."""
@@ -188,11 +189,16 @@ class RigConsensus:
         self._node = node
         self._msg_type = RigParameters
         self.mismatches: Dict[str, str] = {}
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = dict(reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._name = node.get_fully_qualified_name()
-        self._pub = node.create_publisher(RigParameters, self.TOPIC, qos)
-        self._sub = node.create_subscription(RigParameters, self.TOPIC, self._on_peer, qos)
+        # each writer keeps its last sample; the reader keeps many: the latched samples of every
+        # node of the session arrive at once when a node joins, and a depth-1 reader queue
+        # would keep only one of them
+        self._pub = node.create_publisher(RigParameters, self.TOPIC,
+                                          QoSProfile(depth=1, **latched))
+        self._sub = node.create_subscription(RigParameters, self.TOPIC, self._on_peer,
+                                             QoSProfile(depth=self.READER_DEPTH, **latched))
         self.publish(values)
 
     def publish(self, values: Mapping[str, float]) -> None:
