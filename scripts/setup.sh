@@ -148,7 +148,8 @@ setup_system() {
     local py="$VENV/bin/python"
     local missing_ros=""
     for mod in rclpy ament_index_python ament_flake8 ament_pep257 rosidl_generator_py \
-               lifecycle_msgs std_srvs diagnostic_msgs geometry_msgs sensor_msgs numpy yaml; do
+               lifecycle_msgs std_srvs diagnostic_msgs geometry_msgs sensor_msgs visualization_msgs \
+               numpy yaml; do
         "$py" -c "import $mod" 2>/dev/null || missing_ros="$missing_ros $mod"
     done
     if [ -n "$missing_ros" ]; then
@@ -159,7 +160,8 @@ setup_system() {
     local pair mod dist
     for pair in colcon_core:colcon-common-extensions colcon_ros:colcon-ros pytest:pytest \
                 hypothesis:hypothesis rosbags:rosbags nidaqmx:nidaqmx matplotlib:matplotlib \
-                flake8:flake8 pydocstyle:pydocstyle importlinter:import-linter; do
+                flake8:flake8 pydocstyle:pydocstyle importlinter:import-linter \
+                urdf_parser_py:urdf-parser-py; do
         mod="${pair%%:*}"; dist="${pair#*:}"
         "$py" -c "import $mod" 2>/dev/null || pkgs+=("$(pinned "$dist")")
     done
