@@ -576,7 +576,10 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
 
     1 with one log line when a parameter is unusable (at declaration, or when autostart's
     configure refuses the values); 0 after a signal, which deactivates the node (a last zero
-    effort command) and shuts it down.
+    effort command, sent while the context is valid) and shuts it down. Signals as in
+    daq_node: rclpy's handlers off, ours only set a flag the spin loop checks. After a signal
+    they stay for the rest of the process, so a second one (``ros2 launch`` passes a
+    terminal's Ctrl+C on: SIGINT twice) cannot interrupt the way out with KeyboardInterrupt.
     """
     stop = threading.Event()
     received = []
@@ -585,8 +588,8 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
         received.append(signum)
         stop.set()
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -612,8 +615,9 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
             node.stop()
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if not received:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return 0
 
 

@@ -23,7 +23,9 @@ Topics: subscribes ``/joint_states`` (``theta1``, ``theta2`` found by name, any 
 joint state's stamp. Malformed joint states are dropped with a throttled warning.
 """
 
+import signal
 import sys
+import threading
 
 from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.joint_state import parse_joint_state
@@ -36,9 +38,10 @@ from fivebar_parameters.spec import ParameterError
 from geometry_msgs.msg import PointStamped, TwistStamped
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 #: Everything the node declares: the rig's geometry and its own parameters.
@@ -196,8 +199,25 @@ class KinematicsNode(Node):
 
 
 def main(args=None):
-    """Run the node; exit non-zero with a one-line reason if the parameters are unusable."""
-    rclpy.init(args=args)
+    """
+    Run the node until SIGINT/SIGTERM; return the process exit status.
+
+    0 after a signal; 1 with one log line if the parameters are unusable. Signals as in
+    daq_node: rclpy's own handlers off, ours only set a flag the spin loop checks, so no
+    KeyboardInterrupt ever reaches rclpy's cleanup (``ros2 launch`` passes a terminal's Ctrl+C
+    on, so a node there gets SIGINT twice). After a signal the handlers stay for the rest of
+    the process: a later SIGINT/SIGTERM cannot interrupt the way out.
+    """
+    stop = threading.Event()
+    received = []
+
+    def on_signal(signum, frame):
+        received.append(signum)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
     try:
         try:
             node = KinematicsNode()
@@ -205,14 +225,20 @@ def main(args=None):
             get_logger('kinematics_node').fatal(
                 f'refusing to start, invalid parameters: {one_line(exc)}')
             return 1
-        try:
-            rclpy.spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            node.destroy_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+        if received:
+            node.get_logger().info(f'{signal.Signals(received[0]).name} received: shutting '
+                                   'down')
     finally:
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
+        if not received:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return 0
 
 
