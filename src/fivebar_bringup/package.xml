@@ -12,6 +12,7 @@
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>fivebar_msgs</exec_depend>
   <exec_depend>fivebar_analysis</exec_depend>
+  <exec_depend>fivebar_description</exec_depend>
   <exec_depend>fivebar_parameters</exec_depend>
   <exec_depend>fivebar_kinematics</exec_depend>
   <exec_depend>fivebar_daq</exec_depend>
