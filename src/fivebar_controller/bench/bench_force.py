@@ -7,7 +7,9 @@ Benchmark of the force rendering core and the offline wall-stability study (prin
    J·θ̇), ``HapticScene.render`` of a spring + wall + workspace boundary + viscous field, and
    ``ForceController.torques`` (τ = Jᵀ F, singularity fade, torque-limit scaling). Mean, p50
    and p99 in µs over ``--cycles`` cycles at random configurations (``perf_counter_ns``
-   around each part; includes ~0.1 µs of timer overhead per part).
+   around each part; includes ~0.1 µs of timer overhead per part). Then the same cycle in plain
+   floats, as ``FiveBarController.update_into`` runs it: ``FiveBarKinematics.point``,
+   ``HapticScene.render_xy`` and ``ForceController.law`` (p50, p99 and max of the whole).
 2. The largest stable virtual-wall stiffness at 200 Hz and 1 kHz
    (``find_max_stable_stiffness`` on ``fivebar_dynamics.plant.FiveBarPlant`` with default
    parameters) for two sensing models — Colgate's (backward-difference velocity, no delay)
@@ -86,6 +88,18 @@ def bench_cycle(cycles):
                          ('whole cycle', t_total)):
         mean, p50, p99 = _stats(values)
         print(f'  {name:<44} {mean:8.1f} {p50:8.1f} {p99:8.1f}')
+    point, render_xy, law = kin.point, scene.render_xy, ctrl.law
+    times = []
+    for (t1, t2), (w1, w2) in zip(thetas.tolist(), rates.tolist()):
+        c0 = clock()
+        x, y, jac, measures, _, _ = point(t1, t2)
+        j00, j01, j10, j11 = jac
+        fx, fy, _ = render_xy(x, y, j00 * w1 + j01 * w2, j10 * w1 + j11 * w2)
+        law(jac, measures, fx, fy)
+        times.append(clock() - c0)
+    mean, p50, p99 = _stats(times)
+    print(f'  {"plain floats: point + render_xy + law":<44} {mean:8.1f} {p50:8.1f} {p99:8.1f} '
+          f'(max {np.max(times) / 1e3:.1f})')
 
 
 def bench_stability(quick):

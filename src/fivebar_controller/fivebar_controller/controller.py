@@ -3,9 +3,17 @@ The fivebar controller core: position (PID) and force (haptic) modes, no ROS.
 
 :class:`FiveBarController` is what ``pid_controller_node`` and ``force_controller_node`` wrap and
 what the offline runs (``fivebar_analysis.offline``, the gain study) drive directly, so the node
-and the study run the same code. One call of :meth:`FiveBarController.update` per joint-state
-sample returns a :class:`ControlStep` holding the torque to send and everything
-``fivebar_msgs/ControllerState`` carries.
+and the study run the same code. One call per joint-state sample:
+
+* :meth:`FiveBarController.update_into` ``(step, t, q1, q2, v1, v2)``, the hard real-time
+  entry: plain floats in, the results written into a preallocated :class:`StepBuffer` (plain
+  float attributes). The cycle does no numpy and creates no lists, arrays, dicts or result
+  objects (only the floats and small tuples of the arithmetic; reasons that carry numbers are
+  formatted when :attr:`StepBuffer.reason` is read). Measured by ``bench/bench_controller.py``.
+* :meth:`FiveBarController.update` ``(t, measured, velocity)``: arrays in, a fresh
+  :class:`ControlStep` out (numpy arrays, everything ``fivebar_msgs/ControllerState``
+  carries). It runs :meth:`~FiveBarController.update_into` on a new buffer, so the two agree
+  bit for bit.
 
 Modes:
 
@@ -15,7 +23,8 @@ Modes:
 * ``position``: the thesis' joint-space PID to desired motor angles (from a Cartesian target
   through inverse kinematics, or given directly). With ``approach='min_jerk'`` a Cartesian
   target is reached along a straight minimum-jerk path with a speed limit instead of a step;
-  each sample of the path is turned into motor angles by the kinematics library.
+  each sample of the path is turned into motor angles by the inverse kinematics (the checked
+  ``solve_inverse``'s rules and numbers, in plain floats).
 * ``force``: τ = Jᵀ F for F = the commanded force plus the haptic scene's force (springs,
   walls, workspace boundary, viscous field), through :class:`~fivebar_controller.force.
   ForceController` (direction-preserving torque limit, singularity fade, NaN → zero).
@@ -24,7 +33,7 @@ Switching mode never makes the torque jump: the output cross-fades linearly from
 applied at the switch to the new law's output over ``switch_time`` seconds.
 
 Bad samples (NaN/inf angles, a configuration that does not assemble, a stale sample) give zero
-torque and a reason; nothing raises out of :meth:`update`.
+torque and a reason; nothing raises out of :meth:`update` or :meth:`update_into`.
 
 Settings. The defaults, units and ranges are those of :mod:`fivebar_controller.params` (the
 nodes' specs); :meth:`FiveBarController.from_values` builds the controller a node runs from its
@@ -40,21 +49,34 @@ import math
 
 import numpy as np
 
-from fivebar_kinematics.kinematics import FiveBarKinematics
+from fivebar_kinematics.kinematics import CHAIN_FIELDS, FiveBarKinematics
 from fivebar_kinematics.params import geometry_from, HARDWARE_SPEC
 from fivebar_kinematics.rig import TORQUE_LIMIT, torque_to_volts, VOLTAGE_LIMIT, VOLTS_PER_NM
 
-from .force import ForceController
+from .force import COLLINEAR_REASON, ForceController, law_reason, unassembled_reason
 from .haptics import HapticScene
 from .params import APPROACHES, CONTROLLER_SPEC, MODES
 from .pid import JointPid, PidConfig
 from .trajectory import MinimumJerkTrajectory
 
-__all__ = ['APPROACHES', 'ControlStep', 'FiveBarController', 'MODES']
+__all__ = ['APPROACHES', 'ControlStep', 'FiveBarController', 'MODES', 'StepBuffer']
 
+_NAN = math.nan
 _NAN2 = (math.nan, math.nan)
+_isfinite = math.isfinite
 #: The spec's defaults of the controller's settings (the one place they are written).
 _DEFAULT = CONTROLLER_SPEC.defaults()
+
+# Constant reasons (the cycle builds no text).
+_NOT_FINITE = 'joint state is not two finite angles: zero torque'
+_COLLINEAR = COLLINEAR_REASON + ': zero torque'
+_NO_TARGET = 'no target yet: zero torque'
+_IDLE = 'idle'
+# Reasons with numbers in them, formatted when StepBuffer.reason is read.
+_LAZY_UNASSEMBLED = 1  # from measured1/2
+_LAZY_FORCE = 2  # the force law's: from measured1/2, the scales and the flags
+_LAZY_BAD_FORCE = 3  # from force_commanded_x/y
+_LAZY_BAD_BIAS = 4  # from the bias kept in the buffer
 
 
 @dataclass
@@ -84,6 +106,167 @@ class ControlStep:
     def voltage(self):
         """Return the amplifier voltages the torque corresponds to (V, clamped)."""
         return torque_to_volts(self.torque, self.volts_per_nm, self.voltage_limit)
+
+
+class StepBuffer:
+    """
+    One control cycle in plain floats, written in place by :meth:`FiveBarController.update_into`.
+
+    The fields of :class:`ControlStep` with one attribute per component (joints 1 and 2,
+    Cartesian x and y; SI units): ``mode`` (str); ``torque1/2``, ``measured1/2``,
+    ``velocity1/2``, ``desired1/2``, ``error1/2``, ``integral1/2``, ``derivative1/2``
+    (floats); ``saturated1/2`` (bools); ``target_x/y``, ``end_effector_x/y``,
+    ``cartesian_error_x/y``, ``force_commanded_x/y``, ``force_rendered_x/y``,
+    ``penetration``, ``volts_per_nm``, ``voltage_limit`` (floats); plus the force law's
+    ``singularity_scale`` and ``limit_scale`` (1 outside the force mode). :attr:`reason` is
+    formatted when read (the cycle stores numbers, not text); :meth:`to_step` returns the
+    equivalent :class:`ControlStep`. :data:`FLOAT_FIELDS` lists the numeric fields in a fixed
+    order (e.g. for packing into shared memory). Create one per loop and reuse it.
+    """
+
+    #: The numeric fields, in a fixed order (bools included: saturated1/2).
+    FLOAT_FIELDS = ('torque1', 'torque2', 'measured1', 'measured2', 'velocity1', 'velocity2',
+                    'desired1', 'desired2', 'error1', 'error2', 'integral1', 'integral2',
+                    'derivative1', 'derivative2', 'saturated1', 'saturated2', 'target_x',
+                    'target_y', 'end_effector_x', 'end_effector_y', 'cartesian_error_x',
+                    'cartesian_error_y', 'force_commanded_x', 'force_commanded_y',
+                    'force_rendered_x', 'force_rendered_y', 'penetration',
+                    'singularity_scale', 'limit_scale', 'volts_per_nm', 'voltage_limit')
+    __slots__ = FLOAT_FIELDS + ('mode', '_reason', '_lazy', '_lazy_a', '_lazy_b', '_near',
+                                '_refused', '_kinematics')
+
+    def __init__(self):
+        """Start as a zero-torque idle step with unknown (NaN) positions."""
+        self.mode = 'idle'
+        self.torque1 = self.torque2 = 0.0
+        self.measured1 = self.measured2 = _NAN
+        self.velocity1 = self.velocity2 = 0.0
+        self.desired1 = self.desired2 = _NAN
+        self.error1 = self.error2 = 0.0
+        self.integral1 = self.integral2 = 0.0
+        self.derivative1 = self.derivative2 = 0.0
+        self.saturated1 = self.saturated2 = False
+        self.target_x = self.target_y = _NAN
+        self.end_effector_x = self.end_effector_y = _NAN
+        self.cartesian_error_x = self.cartesian_error_y = _NAN
+        self.force_commanded_x = self.force_commanded_y = 0.0
+        self.force_rendered_x = self.force_rendered_y = 0.0
+        self.penetration = 0.0
+        self.singularity_scale = self.limit_scale = 1.0
+        self.volts_per_nm = VOLTS_PER_NM
+        self.voltage_limit = VOLTAGE_LIMIT
+        self._reason = ''
+        self._lazy = 0
+        self._lazy_a = self._lazy_b = 0.0
+        self._near = self._refused = False
+        self._kinematics = None
+
+    @property
+    def reason(self):
+        """Return why the torque is zero or scaled ('' when the law went through unchanged)."""
+        lazy = self._lazy
+        if not lazy:
+            return self._reason
+        if lazy == _LAZY_FORCE:
+            return law_reason(self._kinematics, (self.measured1, self.measured2),
+                              self.singularity_scale, self.limit_scale, self._near,
+                              self._refused)[0]
+        if lazy == _LAZY_UNASSEMBLED:
+            return unassembled_reason(self.measured1, self.measured2) + ': zero torque'
+        if lazy == _LAZY_BAD_FORCE:
+            values = [self.force_commanded_x, self.force_commanded_y]
+            return f'force must be finite (got NaN or inf): {values}'
+        return f'bias torque must be finite (got NaN or inf): {[self._lazy_a, self._lazy_b]}'
+
+    @reason.setter
+    def reason(self, text):
+        self._reason = text
+        self._lazy = 0
+
+    @property
+    def voltage1(self):
+        """Return the amplifier voltage of motor 1 (V, clamped), as ``ControlStep.voltage``."""
+        return _clip(self.torque1 * self.volts_per_nm, self.voltage_limit)
+
+    @property
+    def voltage2(self):
+        """Return the amplifier voltage of motor 2 (V, clamped), as ``ControlStep.voltage``."""
+        return _clip(self.torque2 * self.volts_per_nm, self.voltage_limit)
+
+    def to_step(self):
+        """Return the :class:`ControlStep` of this cycle (fresh arrays, the reason as text)."""
+        return ControlStep(
+            self.mode, np.array((self.torque1, self.torque2)),
+            np.array((self.measured1, self.measured2)),
+            np.array((self.velocity1, self.velocity2)),
+            desired=np.array((self.desired1, self.desired2)),
+            error=np.array((self.error1, self.error2)),
+            integral=np.array((self.integral1, self.integral2)),
+            derivative=np.array((self.derivative1, self.derivative2)),
+            saturated=np.array((self.saturated1, self.saturated2), dtype=bool),
+            target=(self.target_x, self.target_y),
+            end_effector=(self.end_effector_x, self.end_effector_y),
+            cartesian_error=(self.cartesian_error_x, self.cartesian_error_y),
+            force_commanded=(self.force_commanded_x, self.force_commanded_y),
+            force_rendered=(self.force_rendered_x, self.force_rendered_y),
+            penetration=self.penetration, reason=self.reason,
+            volts_per_nm=self.volts_per_nm, voltage_limit=self.voltage_limit)
+
+    def __repr__(self):
+        """Show the mode, the torque and the reason."""
+        return (f'StepBuffer(mode={self.mode!r}, torque=({self.torque1!r}, {self.torque2!r}), '
+                f'reason={self.reason!r})')
+
+
+class _PidResult:
+    """Where :meth:`JointPid.update_into` writes (one per controller, reused)."""
+
+    __slots__ = ('torque1', 'torque2', 'torque_unclamped1', 'torque_unclamped2', 'error1',
+                 'error2', 'integral1', 'integral2', 'derivative1', 'derivative2',
+                 'saturated1', 'saturated2')
+
+
+# Indices of the loop-closure tuple (fivebar_kinematics.kinematics.make_chain).
+_X, _Y, _SIN_D, _J00 = (CHAIN_FIELDS.index(name) for name in ('x', 'y', 'sin_d', 'j00'))
+
+
+class _PointInverse:
+    """
+    ``FiveBarKinematics.solve_inverse`` of one point in plain floats: angles and Jacobian.
+
+    The same checks (base line, reach of both chains, joint limits, the configured assembly)
+    with the same expressions in the same order, so the motor angles are bit for bit those of
+    ``solve_inverse``; no result object, no reason text (the minimum-jerk path needs neither).
+    """
+
+    def __init__(self, kinematics):
+        g = kinematics.geometry
+        self._l = (float(g.l0), float(g.l1), float(g.l2), float(g.l3), float(g.l4))
+        self._branch = (g.elbow1, g.elbow2, g.theta1_min, g.theta1_max, g.theta2_min,
+                        g.theta2_max)
+        self._chain = kinematics.chain
+
+    def __call__(self, x, y):
+        """Return (θ1, θ2, j00, j01, j10, j11) for the point (x, y) m, or None."""
+        if y <= 0.0:
+            return None
+        l0, l1, l2, l3, l4 = self._l
+        r1 = math.hypot(x, y)
+        r2 = math.hypot(x - l0, y)
+        if r1 > l1 + l2 or r1 < abs(l1 - l2) or r2 > l4 + l3 or r2 < abs(l4 - l3):
+            return None
+        beta1 = math.acos(max(-1.0, min(1.0, (l1 * l1 - l2 * l2 + r1 * r1) / (2 * l1 * r1))))
+        beta2 = math.acos(max(-1.0, min(1.0, (l4 * l4 - l3 * l3 + r2 * r2) / (2 * l4 * r2))))
+        elbow1, elbow2, lo1, hi1, lo2, hi2 = self._branch
+        two_pi = 2.0 * math.pi
+        t1 = lo1 + (math.atan2(y, x) + elbow1 * beta1 - lo1) % two_pi
+        t2 = lo2 + (math.atan2(y, x - l0) + elbow2 * beta2 - lo2) % two_pi
+        if not (t1 <= hi1 and t2 <= hi2):
+            return None
+        c = self._chain(t1, t2)
+        if c is None or c[_SIN_D] == 0.0 or math.hypot(c[_X] - x, c[_Y] - y) > 1e-9:
+            return None
+        return t1, t2, c[_J00], c[_J00 + 1], c[_J00 + 2], c[_J00 + 3]
 
 
 class FiveBarController:
@@ -118,14 +301,22 @@ class FiveBarController:
         self.set_approach(approach, approach_speed)
         self.switch_time = _setting('switch_time', switch_time)
         self._mode = _setting('mode', mode)
-        self._target_joints = None
-        self._target_point = None
+        self._point = kinematics.point
+        self._inverse = _PointInverse(kinematics)
+        self._pid_out = _PidResult()
+        self._scratch = StepBuffer()  # update()'s
+        self._target_joints = None  # (θ1, θ2) floats
+        self._target_point = None  # (x, y) floats
         self._trajectory = None
-        self._force_command = np.zeros(2)
-        self._last_q = None
-        self._last_t = None
-        self._last_torque = np.zeros(2)
-        self._blend_from = None
+        self._force1 = self._force2 = 0.0
+        self._forget()
+
+    def _forget(self):
+        """Forget the last sample, the last torque and any cross-fade (construction, reset)."""
+        self._last_q1 = self._last_q2 = self._last_t = None
+        self._last_torque1 = self._last_torque2 = 0.0
+        self._blending = False
+        self._blend_from1 = self._blend_from2 = 0.0
         self._blend_t0 = None
 
     @classmethod
@@ -181,7 +372,8 @@ class FiveBarController:
         if mode == self._mode:
             return
         self._mode = mode
-        self._blend_from = self._last_torque.copy()
+        self._blending = True
+        self._blend_from1, self._blend_from2 = self._last_torque1, self._last_torque2
         self._blend_t0 = None  # set by the next update, at its sample time
         if mode == 'position':
             self.pid.reset()
@@ -191,7 +383,7 @@ class FiveBarController:
     @property
     def target_joints(self):
         """Return the desired motor angles (rad) or None."""
-        return None if self._target_joints is None else self._target_joints.copy()
+        return None if self._target_joints is None else np.array(self._target_joints)
 
     @property
     def target_point(self):
@@ -203,7 +395,7 @@ class FiveBarController:
         res = self.kinematics.solve_forward(motor_angles)
         if not res.ok:
             return False, res.reason
-        self._target_joints = np.array(motor_angles, dtype=float).reshape(2)
+        self._target_joints = tuple(np.array(motor_angles, dtype=float).reshape(2).tolist())
         self._target_point = res.position
         self._trajectory = None
         return True, ''
@@ -219,11 +411,11 @@ class FiveBarController:
         if not res.ok:
             return False, res.reason
         point = (float(point[0]), float(point[1]))
-        self._target_joints = np.array(res.motor_angles, dtype=float)
+        self._target_joints = tuple(np.array(res.motor_angles, dtype=float).tolist())
         self._target_point = point
         self._trajectory = None
-        if self.approach == 'min_jerk' and self._last_q is not None:
-            start = self.kinematics.forward(self._last_q)
+        if self.approach == 'min_jerk' and self._last_q1 is not None:
+            start = self.kinematics.forward(np.array((self._last_q1, self._last_q2)))
             if np.all(np.isfinite(start)):
                 self._trajectory = MinimumJerkTrajectory(tuple(start), point, self._last_t,
                                                          self.approach_speed)
@@ -242,112 +434,272 @@ class FiveBarController:
         The last applied torque counts as zero, so nothing cross-fades from before the reset.
         """
         self.clear_target()
-        self._force_command = np.zeros(2)
+        self._force1 = self._force2 = 0.0
         self.pid.reset()
-        self._last_q = None
-        self._last_t = None
-        self._last_torque = np.zeros(2)
-        self._blend_from = None
-        self._blend_t0 = None
+        self._forget()
 
     def set_force_command(self, force):
         """Set the commanded end-effector force (N, base frame); (ok, reason)."""
         f = np.asarray(force, dtype=float).reshape(-1) if np.ndim(force) else None
         if f is None or f.shape != (2,) or not np.all(np.isfinite(f)):
-            self._force_command = np.zeros(2)
+            self._force1 = self._force2 = 0.0
             return False, f'force must be two finite numbers (N); got {force!r}: zero force'
-        self._force_command = f
+        self._force1, self._force2 = float(f[0]), float(f[1])
         return True, ''
 
     @property
     def force_command(self):
         """Return the commanded force (N)."""
-        return self._force_command.copy()
+        return np.array((self._force1, self._force2))
 
     # ------------------------------------------------------------------ the cycle
     def zero(self, measured=(math.nan, math.nan), velocity=(0.0, 0.0), reason=''):
         """Return a zero-torque step (and remember that zero torque is what was applied)."""
-        self._last_torque = np.zeros(2)
+        self._last_torque1 = self._last_torque2 = 0.0
         return ControlStep(self._mode, np.zeros(2), np.asarray(measured, dtype=float),
                            np.asarray(velocity, dtype=float), reason=reason,
                            target=self._target_point or _NAN2,
                            volts_per_nm=self.volts_per_nm, voltage_limit=self.voltage_limit)
 
+    def zero_into(self, step, reason='', q1=_NAN, q2=_NAN, v1=0.0, v2=0.0):
+        """
+        Write a zero-torque step into ``step`` (a :class:`StepBuffer`) and return it.
+
+        The float twin of :meth:`zero` (e.g. for a stale sample): zero torque is what counts
+        as applied from now on; no cross-fade. ``q1, q2`` (rad) and ``v1, v2`` (rad/s) are
+        reported as measured.
+        """
+        self._last_torque1 = self._last_torque2 = 0.0
+        step.mode = self._mode
+        step.torque1 = step.torque2 = 0.0
+        step.measured1 = q1
+        step.measured2 = q2
+        step.velocity1 = v1
+        step.velocity2 = v2
+        step.desired1 = step.desired2 = _NAN
+        step.error1 = step.error2 = 0.0
+        step.integral1 = step.integral2 = 0.0
+        step.derivative1 = step.derivative2 = 0.0
+        step.saturated1 = step.saturated2 = False
+        target = self._target_point
+        if target is None:
+            step.target_x = step.target_y = _NAN
+        else:
+            step.target_x, step.target_y = target
+        step.end_effector_x = step.end_effector_y = _NAN
+        step.cartesian_error_x = step.cartesian_error_y = _NAN
+        step.force_commanded_x = step.force_commanded_y = 0.0
+        step.force_rendered_x = step.force_rendered_y = 0.0
+        step.penetration = 0.0
+        step.singularity_scale = step.limit_scale = 1.0
+        step._reason = reason
+        step._lazy = 0
+        step.volts_per_nm = self.volts_per_nm
+        step.voltage_limit = self.voltage_limit
+        return step
+
     def update(self, t, measured, velocity=None):
         """Run one cycle for the sample at time ``t`` (s) and return a :class:`ControlStep`."""
         q = np.asarray(measured, dtype=float).reshape(-1)
         qd = None if velocity is None else np.asarray(velocity, dtype=float).reshape(-1)
-        if q.shape != (2,) or not np.all(np.isfinite(q)) or not math.isfinite(t):
-            return self.zero(reason='joint state is not two finite angles: zero torque')
-        if qd is not None and (qd.shape != (2,) or not np.all(np.isfinite(qd))):
-            qd = None
-        qd_out = qd if qd is not None else np.zeros(2)
-        sample, why = self.force.sample(q, qd)
-        if sample is None:
-            return self.zero(q, qd_out, why + ': zero torque')
-        self._last_q, self._last_t = q, float(t)
-        ee = sample.position
-        if self._mode == 'position' and self._target_joints is not None:
-            step = self._position_step(t, q, qd, ee)
-        elif self._mode == 'force':
-            step = self._force_step(q, qd_out, sample)
+        q1, q2 = q.tolist() if q.shape == (2,) else (_NAN, _NAN)
+        v1, v2 = qd.tolist() if qd is not None and qd.shape == (2,) else (_NAN, _NAN)
+        if math.isfinite(t):
+            t = float(t)
+        step = self._scratch
+        self.update_into(step, t, q1, q2, v1, v2)
+        return step.to_step()
+
+    def update_into(self, step, t, q1, q2, v1=_NAN, v2=_NAN):
+        """
+        Run one cycle on plain floats and write it into ``step``; return ``step``.
+
+        ``step``: a :class:`StepBuffer` (reused from cycle to cycle). ``t`` (s): the sample's
+        stamp, ``q1, q2`` (rad) the motor angles, ``v1, v2`` (rad/s) their velocities (NaN or
+        any non-finite value: none measured), all floats (not converted, not checked for
+        type). The cycle creates no lists, arrays, dicts or objects, only the arithmetic's
+        floats and small tuples of multiple return values. The same results as
+        :meth:`update`, which calls this.
+        """
+        if not (_isfinite(q1) and _isfinite(q2) and _isfinite(t)):
+            return self.zero_into(step, _NOT_FINITE)
+        has_v = _isfinite(v1) and _isfinite(v2)
+        if not has_v:
+            v1 = v2 = 0.0
+        kin = self._point(q1, q2)
+        if kin is None or kin[2] is None:
+            self.zero_into(step, _COLLINEAR, q1, q2, v1, v2)
+            if kin is None:
+                step._lazy = _LAZY_UNASSEMBLED
+            return step
+        x, y, jac, measures = kin[0], kin[1], kin[2], kin[3]
+        self._last_q1 = q1
+        self._last_q2 = q2
+        self._last_t = t
+        mode = self._mode
+        step.mode = mode
+        step.measured1 = q1
+        step.measured2 = q2
+        step.velocity1 = v1
+        step.velocity2 = v2
+        step.end_effector_x = x
+        step.end_effector_y = y
+        step.singularity_scale = step.limit_scale = 1.0
+        if mode == 'position' and self._target_joints is not None:
+            tau1, tau2 = self._position_into(step, t, q1, q2, has_v, v1, v2)
+        elif mode == 'force':
+            tau1, tau2 = self._force_into(step, q1, q2, has_v, v1, v2, x, y, jac, measures)
         else:
-            reason = 'no target yet: zero torque' if self._mode == 'position' else 'idle'
-            step = ControlStep(self._mode, np.zeros(2), q, qd_out, reason=reason)
-        step.end_effector = ee
-        step.velocity = qd_out
-        if self._target_point is not None and step.mode == 'position':
-            step.target = self._target_point
-            step.cartesian_error = (self._target_point[0] - ee[0], self._target_point[1] - ee[1])
-        step.torque = self._blend(t, step.torque)
-        step.volts_per_nm, step.voltage_limit = self.volts_per_nm, self.voltage_limit
-        self._last_torque = step.torque.copy()
+            tau1 = tau2 = 0.0
+            step.desired1 = step.desired2 = _NAN
+            self._no_pid(step)
+            self._no_force(step)
+            step._reason = _NO_TARGET if mode == 'position' else _IDLE
+            step._lazy = 0
+        target = self._target_point
+        if target is not None and mode == 'position':
+            tx, ty = target
+            step.target_x = tx
+            step.target_y = ty
+            step.cartesian_error_x = tx - x
+            step.cartesian_error_y = ty - y
+        else:
+            step.target_x = step.target_y = _NAN
+            step.cartesian_error_x = step.cartesian_error_y = _NAN
+        if self._blending:
+            tau1, tau2 = self._blend(t, tau1, tau2)
+        step.torque1 = self._last_torque1 = tau1
+        step.torque2 = self._last_torque2 = tau2
+        step.volts_per_nm = self.volts_per_nm
+        step.voltage_limit = self.voltage_limit
         return step
 
-    def _position_step(self, t, q, qd, ee):
-        desired = self._target_joints
-        desired_velocity = None
-        if self._trajectory is not None:
-            p, v = self._trajectory.sample(t)
-            res = self.kinematics.solve_inverse(p)
-            if res.ok:
-                desired = np.array(res.motor_angles)
-                try:
-                    desired_velocity = np.linalg.solve(res.jacobian, np.asarray(v))
-                except np.linalg.LinAlgError:
-                    desired_velocity = None
-            if self._trajectory.done(t):
+    @staticmethod
+    def _no_pid(step):
+        step.error1 = step.error2 = 0.0
+        step.integral1 = step.integral2 = 0.0
+        step.derivative1 = step.derivative2 = 0.0
+        step.saturated1 = step.saturated2 = False
+
+    @staticmethod
+    def _no_force(step):
+        step.force_commanded_x = step.force_commanded_y = 0.0
+        step.force_rendered_x = step.force_rendered_y = 0.0
+        step.penetration = 0.0
+
+    def _position_into(self, step, t, q1, q2, has_v, v1, v2):
+        d1, d2 = self._target_joints
+        dv1 = dv2 = None
+        trajectory = self._trajectory
+        if trajectory is not None:
+            px, py, vx, vy = trajectory.sample_xy(t)
+            solved = self._inverse(px, py)
+            if solved is not None:
+                d1, d2, j00, j01, j10, j11 = solved
+                # the joint velocities of the path's velocity, J⁻¹·v (Cramer's rule); none
+                # where J is singular
+                det = j00 * j11 - j01 * j10
+                if det != 0.0:
+                    a = (j11 * vx - j01 * vy) / det
+                    b = (j00 * vy - j10 * vx) / det
+                    if _isfinite(a) and _isfinite(b):
+                        dv1, dv2 = a, b
+            if t >= trajectory.end_time:
                 self._trajectory = None
-        out = self.pid.update(desired, q, t, measured_velocity=qd,
-                              desired_velocity=desired_velocity)
-        return ControlStep('position', out.torque, q, qd, desired=np.asarray(desired),
-                           error=out.error, integral=out.integral, derivative=out.derivative,
-                           saturated=np.asarray(out.saturated, dtype=bool))
+        out = self._pid_out
+        if has_v:
+            self.pid.update_into(out, d1, d2, q1, q2, t, v1, v2, dv1, dv2)
+        else:
+            self.pid.update_into(out, d1, d2, q1, q2, t, None, None, dv1, dv2)
+        step.desired1 = d1
+        step.desired2 = d2
+        step.error1 = out.error1
+        step.error2 = out.error2
+        step.integral1 = out.integral1
+        step.integral2 = out.integral2
+        step.derivative1 = out.derivative1
+        step.derivative2 = out.derivative2
+        step.saturated1 = out.saturated1
+        step.saturated2 = out.saturated2
+        self._no_force(step)
+        step._reason = ''
+        step._lazy = 0
+        return out.torque1, out.torque2
 
-    def _force_step(self, q, qd, sample):
-        scene = self.scene.render(sample.position, sample.velocity or (0.0, 0.0))
-        total = self._force_command + scene.force
-        bias = self.force.feedforward(q, qd) if self.force.has_feedforward else None
-        out = self.force.torques(q, total, sample=sample, bias=bias)
-        step = ControlStep('force', out.torque, q, qd, desired=q.copy(),
-                           force_commanded=tuple(float(v) for v in total),
-                           force_rendered=tuple(float(v) for v in out.force_applied),
-                           penetration=float(scene.penetration), reason=out.reason)
-        step.saturated = np.full(2, out.limit_scale < 1.0)
-        return step
+    def _force_into(self, step, q1, q2, has_v, v1, v2, x, y, jac, measures):
+        if has_v:
+            j00, j01, j10, j11 = jac
+            vx = j00 * v1 + j01 * v2
+            vy = j10 * v1 + j11 * v2
+        else:
+            vx = vy = 0.0
+        fx, fy, depth = self.scene.render_xy(x, y, vx, vy)
+        f0 = self._force1 + fx
+        f1 = self._force2 + fy
+        step.desired1 = q1
+        step.desired2 = q2
+        self._no_pid(step)
+        step.force_commanded_x = f0
+        step.force_commanded_y = f1
+        step.penetration = depth
+        force = self.force
+        if not (_isfinite(f0) and _isfinite(f1)):
+            return self._refused(step, _LAZY_BAD_FORCE)
+        b0 = b1 = 0.0
+        if force.has_feedforward:
+            b0, b1 = force.feedforward_xy(q1, q2, v1, v2)
+            if not (_isfinite(b0) and _isfinite(b1)):
+                step._lazy_a, step._lazy_b = b0, b1
+                return self._refused(step, _LAZY_BAD_BIAS)
+        tau1, tau2, scale, s_sing, s_lim, near, refused = force.law(jac, measures, f0, f1,
+                                                                    b0, b1)
+        if refused:  # the 'refuse' policy near a singularity: zeros, as ForceOutput's
+            step.force_rendered_x = step.force_rendered_y = 0.0
+        else:
+            step.force_rendered_x = scale * f0
+            step.force_rendered_y = scale * f1
+        step.saturated1 = step.saturated2 = s_lim < 1.0
+        step.singularity_scale = s_sing
+        step.limit_scale = s_lim
+        if near or s_lim < 1.0:
+            step._near = near
+            step._refused = refused
+            step._kinematics = self.kinematics
+            step._lazy = _LAZY_FORCE
+        else:
+            step._reason = ''
+            step._lazy = 0
+        return tau1, tau2
 
-    def _blend(self, t, torque):
-        if self._blend_from is None:
-            return torque
+    @staticmethod
+    def _refused(step, lazy):
+        """Zero force-law output for a bad force or bias (the law's refusal: saturated)."""
+        step.force_rendered_x = step.force_rendered_y = 0.0
+        step.saturated1 = step.saturated2 = True  # limit_scale 0 < 1, as ForceOutput's
+        step.singularity_scale = step.limit_scale = 0.0
+        step._lazy = lazy
+        return 0.0, 0.0
+
+    def _blend(self, t, tau1, tau2):
         if self._blend_t0 is None:
             self._blend_t0 = t
-        alpha = 1.0 if self.switch_time <= 0 else min(1.0, (t - self._blend_t0)
-                                                      / self.switch_time)
+        switch = self.switch_time
+        alpha = 1.0 if switch <= 0 else (t - self._blend_t0) / switch
+        alpha = alpha if alpha < 1.0 else 1.0
         if alpha >= 1.0:
-            self._blend_from = None
-            return torque
-        mixed = alpha * torque + (1.0 - alpha) * self._blend_from
-        return np.clip(mixed, -self.torque_limit, self.torque_limit)
+            self._blending = False
+            return tau1, tau2
+        keep = 1.0 - alpha
+        limit = self.torque_limit
+        return (_clip(alpha * tau1 + keep * self._blend_from1, limit),
+                _clip(alpha * tau2 + keep * self._blend_from2, limit))
+
+
+def _clip(value, limit):
+    """Return ``value`` clipped to ±limit (np.clip's rule; NaN stays NaN)."""
+    low = -limit
+    value = low if low > value else value
+    return limit if limit < value else value
 
 
 def _setting(name, value):

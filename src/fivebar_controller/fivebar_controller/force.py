@@ -34,13 +34,24 @@ limit. :meth:`ForceController.feedforward` builds the bias from any object with
 ``gravity_torque(q)`` and/or ``friction_torque(qd)`` (e.g. the plant model's gravity and a
 :class:`FrictionModel` from its parameters), or from callables.
 
-One cycle, as a node runs it on every joint state (kinematics evaluated once, in plain floats
-by the library's scalar path ``FiveBarKinematics.point``)::
+One cycle with arrays (kinematics evaluated once, in plain floats by the library's scalar path
+``FiveBarKinematics.point``)::
 
     sample, why = controller.sample(theta, theta_dot)          # None + reason if bad
     rendered = scene.render(sample.position, sample.velocity)  # haptics.HapticScene
     out = controller.torques(theta, command + rendered.force, sample=sample,
                              bias=controller.feedforward(theta, theta_dot))
+
+The same law in plain floats, what ``FiveBarController.update_into`` runs on a hard real-time
+path (no arrays, no result objects; :meth:`ForceController.torques` is a wrapper around it, so
+the two agree bit for bit)::
+
+    x, y, jac, measures, _, _ = kinematics.point(t1, t2)       # None: does not assemble
+    fx, fy, depth = scene.render_xy(x, y, vx, vy)
+    b0, b1 = controller.feedforward_xy(t1, t2, w1, w2)
+    tau0, tau1, scale, s_sing, s_lim, near, refused = controller.law(
+        jac, measures, command_x + fx, command_y + fy, b0, b1)
+    reason, kind = law_reason(kinematics, (t1, t2), s_sing, s_lim, near, refused)  # lazily
 """
 
 from dataclasses import dataclass, field
@@ -52,11 +63,12 @@ from fivebar_kinematics.rig import TORQUE_LIMIT
 
 from .params import HAPTIC_SPEC, SINGULARITY_POLICIES
 
-__all__ = ['ForceController', 'ForceOutput', 'FrictionModel', 'KinematicSample',
+__all__ = ['ForceController', 'ForceOutput', 'FrictionModel', 'KinematicSample', 'law_reason',
            'SINGULARITY_POLICIES', 'singularity_scale']
 
-_ZERO2 = np.zeros(2)
-_ZERO2.setflags(write=False)
+_ZERO_PAIR = (0.0, 0.0)
+_isfinite = math.isfinite
+_tanh = math.tanh
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,6 +161,8 @@ class FrictionModel:
             raise ValueError(f'smoothing_velocity must be positive and finite (rad/s), got '
                              f'{smoothing_velocity!r}')
         self.smoothing_velocity = v
+        self._coefficients = (float(self.viscous[0]), float(self.viscous[1]),
+                              float(self.coulomb[0]), float(self.coulomb[1]), v)
 
     @staticmethod
     def _pair(value, name):
@@ -172,9 +186,20 @@ class FrictionModel:
                    getattr(params, 'coulomb_friction', 0.0), smoothing_velocity)
 
     def friction_torque(self, qd):
-        """Return τ_f(q̇) (2,) N·m for joint velocities ``qd`` (rad/s)."""
+        """
+        Return τ_f(q̇) N·m for joint velocities ``qd`` (rad/s), shape (2,) or (..., 2).
+
+        One sample (shape (2,)) is :meth:`friction_torque_xy`'s value, bit for bit.
+        """
         qd = np.asarray(qd, dtype=float)
+        if qd.shape == (2,):
+            return np.array(self.friction_torque_xy(float(qd[0]), float(qd[1])))
         return self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing_velocity)
+
+    def friction_torque_xy(self, w1, w2):
+        """Return τ_f of one sample as two floats (N·m), plain float arithmetic."""
+        b1, b2, c1, c2, vs = self._coefficients
+        return b1 * w1 + c1 * _tanh(w1 / vs), b2 * w2 + c2 * _tanh(w2 / vs)
 
 
 def singularity_scale(measure, threshold):
@@ -212,10 +237,11 @@ class ForceController:
         self._limit = self._check_limit(torque_limit)
         self._lim = (float(self._limit[0]), float(self._limit[1]))
         self._point = kinematics.point
+        self._threshold = kinematics.geometry.singularity_threshold
         self._policy = self._check_policy(singularity_policy)
         self._compensation = None
-        self._gravity_fn = None
-        self._friction_fn = None
+        self._gravity_fn = self._gravity_xy = None
+        self._friction_fn = self._friction_xy = None
         self._gains = (1.0, 1.0)
         self.set_compensation(compensation, gravity_gain=gravity_gain,
                               friction_gain=friction_gain)
@@ -265,9 +291,12 @@ class ForceController:
         Set the feed-forward sources; ValueError (nothing changed) on bad values.
 
         ``compensation``: an object; its ``gravity_torque(q)`` and ``friction_torque(qd)``
-        methods are used when present. ``gravity``/``friction``: callables taking q resp. q̇
-        (rad, rad/s) and returning two torques (N·m); they override the object's methods.
-        The gains default to the current ones.
+        methods are used when present, and in the plain-float path (:meth:`feedforward_xy`)
+        its ``gravity_torque_xy(q1, q2)`` and ``friction_torque_xy(w1, w2)`` when it has them
+        (returning two floats; :class:`FrictionModel` and ``haptic_setup.PlantCompensation``
+        do), else the array methods. ``gravity``/``friction``: callables taking q resp. q̇
+        (rad, rad/s, an array) and returning two torques (N·m); they override the object's
+        methods. The gains default to the current ones.
         """
         gains = list(self._gains)
         for i, (name, gain) in enumerate((('gravity_gain', gravity_gain),
@@ -284,12 +313,17 @@ class ForceController:
         for name, fn in (('gravity', gravity), ('friction', friction)):
             if fn is not None and not callable(fn):
                 raise ValueError(f'{name} must be callable, got {fn!r}')
-        grav = gravity if gravity is not None else getattr(compensation, 'gravity_torque', None)
-        fric = friction if friction is not None else getattr(compensation, 'friction_torque',
-                                                             None)
+        sources = []
+        for fn, method in ((gravity, 'gravity_torque'), (friction, 'friction_torque')):
+            if fn is None:
+                fn = getattr(compensation, method, None)
+                fast = getattr(compensation, method + '_xy', None)
+            else:
+                fast = None
+            fn = fn if callable(fn) else None
+            sources.append((fn, fast if fn is not None and callable(fast) else None))
         self._compensation = compensation
-        self._gravity_fn = grav if callable(grav) else None
-        self._friction_fn = fric if callable(fric) else None
+        (self._gravity_fn, self._gravity_xy), (self._friction_fn, self._friction_xy) = sources
         self._gains = tuple(gains)
 
     @property
@@ -304,26 +338,39 @@ class ForceController:
 
         Zero when no source is set, or for a term whose input is not finite (θ̇ None or bad:
         no friction term). A source that raises or returns a bad value contributes zero.
+        The values of :meth:`feedforward_xy`, as an array.
         """
-        total = np.zeros(2)
         q, _ = _vector2(theta, 'theta')
-        if q is not None and self._gravity_fn is not None and self._gains[0] > 0.0:
-            total += self._gains[0] * self._call(self._gravity_fn, q)
-        if theta_dot is not None and self._friction_fn is not None and self._gains[1] > 0.0:
+        qd = None
+        if theta_dot is not None:
             qd, _ = _vector2(theta_dot, 'theta_dot')
-            if qd is not None:
-                total += self._gains[1] * self._call(self._friction_fn, qd)
-        return np.clip(total, -self._limit, self._limit)
+        q1, q2 = (None, None) if q is None else (float(q[0]), float(q[1]))
+        w1, w2 = (None, None) if qd is None else (float(qd[0]), float(qd[1]))
+        return np.array(self.feedforward_xy(q1, q2, w1, w2))
 
-    @staticmethod
-    def _call(fn, arg):
-        try:
-            value = np.asarray(fn(arg), dtype=float).reshape(-1)
-        except Exception:  # noqa: BLE001  a broken model must not kill the control loop
-            return _ZERO2
-        if value.shape != (2,) or not np.all(np.isfinite(value)):
-            return _ZERO2
-        return value
+    def feedforward_xy(self, q1, q2, w1=None, w2=None):
+        """
+        Return the feed-forward torque of one sample as two floats (N·m), clamped.
+
+        ``q1, q2`` (rad) and ``w1, w2`` (rad/s) are finite floats, or None for a term that
+        is left out (``q1`` None: no gravity, ``w1`` None: no friction). Without arrays when
+        the sources have plain-float methods (see :meth:`set_compensation`).
+        """
+        total1 = total2 = 0.0
+        gravity_gain, friction_gain = self._gains
+        if q1 is not None and self._gravity_fn is not None and gravity_gain > 0.0:
+            g1, g2 = _call(self._gravity_xy, self._gravity_fn, q1, q2)
+            total1 = total1 + gravity_gain * g1
+            total2 = total2 + gravity_gain * g2
+        if w1 is not None and self._friction_fn is not None and friction_gain > 0.0:
+            f1, f2 = _call(self._friction_xy, self._friction_fn, w1, w2)
+            total1 = total1 + friction_gain * f1
+            total2 = total2 + friction_gain * f2
+        lim1, lim2 = self._lim
+        # np.clip's rule (NaN stays NaN; it cannot arise from finite sources and gains)
+        total1 = -lim1 if -lim1 > total1 else total1
+        total2 = -lim2 if -lim2 > total2 else total2
+        return (lim1 if lim1 < total1 else total1), (lim2 if lim2 < total2 else total2)
 
     # ------------------------------------------------------------------ the law
     def _zero(self, reason, singularity=''):
@@ -349,9 +396,7 @@ class ForceController:
         t1, t2 = float(q[0]), float(q[1])
         result = self._point(t1, t2)
         if result is None or result[2] is None:
-            return None, ('the mechanism does not assemble at theta = '
-                          f'{np.degrees(q).round(3).tolist()} deg' if result is None else
-                          'distal links exactly collinear: the Jacobian does not exist')
+            return None, (unassembled_reason(t1, t2) if result is None else COLLINEAR_REASON)
         x, y, jac, measures = result[:4]
         if qd is None:
             vel = None
@@ -368,6 +413,7 @@ class ForceController:
         output; it is clamped to the limit and the force part is scaled to fit beside it.
         ``sample``: the :meth:`sample` of this ``theta`` (optional; computed when absent).
         Never raises on bad input: it answers with zero torque, ``refused=True`` and a reason.
+        The numbers are those of :meth:`law`.
         """
         f, why = _vector2(force, 'force')
         if f is None:
@@ -382,39 +428,114 @@ class ForceController:
             b, why = _vector2(bias, 'bias torque')
             if b is None:
                 return self._zero(why)
-            b0 = min(self._lim[0], max(-self._lim[0], float(b[0])))
-            b1 = min(self._lim[1], max(-self._lim[1], float(b[1])))
+            b0, b1 = float(b[0]), float(b[1])
         f0, f1 = float(f[0]), float(f[1])
-        m = min(sample.measures)
-        threshold = self.kinematics.geometry.singularity_threshold
-        reasons = []
-        kind = ''
+        tau0, tau1, s, s_sing, s_lim, near, refused = self.law(sample.jacobian, sample.measures,
+                                                               f0, f1, b0, b1)
+        reason, kind = law_reason(self.kinematics, sample.theta, s_sing, s_lim, near, refused)
+        if refused:
+            return self._zero(reason, kind)
+        lim0, lim1 = self._lim
+        return ForceOutput(np.array((tau0, tau1)), np.array((s * f0, s * f1)), s, False,
+                           reason, s_sing, s_lim, kind,
+                           np.array((_clamp(b0, lim0), _clamp(b1, lim1))))
+
+    def law(self, jacobian, measures, f0, f1, b0=0.0, b1=0.0):
+        """
+        Return the force law of one sample in plain floats (no arrays, no result object).
+
+        ``jacobian`` (j00, j01, j10, j11) and ``measures`` (left, right, distal) as
+        ``FiveBarKinematics.point`` gives them, the force ``f0, f1`` (N) and the bias
+        ``b0, b1`` (N·m), all finite floats (unchecked). Returns ``(tau0, tau1, scale,
+        singularity_scale, limit_scale, near, refused)``: the torques (N·m, bias included,
+        never above the limit), the factors of the module docstring, ``near`` (inside the
+        singularity zone m < m₀) and ``refused`` (the 'refuse' policy there: all zero). The
+        rendered force is scale·F, the clamped bias ``clamp(b, ±limit)``; the reason and the
+        singularity's kind come from :func:`law_reason` (strings: build them only when
+        needed).
+        """
+        lim0, lim1 = self._lim
+        b0 = _clamp(b0, lim0)
+        b1 = _clamp(b1, lim1)
+        m = min(measures)
+        threshold = self._threshold
+        near = m < threshold
         s_sing = 1.0
-        if m < threshold:
-            kind = self.kinematics.singularity(np.asarray(sample.theta))
+        if near:
             if self._policy == 'refuse':
-                return self._zero(f'near a singularity ({kind}): force refused', kind)
+                return 0.0, 0.0, 0.0, 0.0, 0.0, True, True
             s_sing = singularity_scale(m, threshold)
-            reasons.append(f'near a singularity ({kind}): force scaled by {s_sing:.3f}')
-        j00, j01, j10, j11 = sample.jacobian
+        j00, j01, j10, j11 = jacobian
         t0 = s_sing * (j00 * f0 + j10 * f1)
         t1 = s_sing * (j01 * f0 + j11 * f1)
         s_lim = 1.0
-        for ti, bi, li in ((t0, b0, self._lim[0]), (t1, b1, self._lim[1])):
-            if ti == 0.0:
-                continue
-            room = (li - bi) if ti > 0.0 else (li + bi)
-            if abs(ti) > room:
-                s_lim = min(s_lim, max(0.0, room) / abs(ti))
-        if s_lim < 1.0:
-            reasons.append(f'torque limit: force scaled by {s_lim:.3f}')
-        s = s_sing * s_lim
-        # The clip only guards against rounding pushing a joint a hair past its limit.
-        tau0 = min(self._lim[0], max(-self._lim[0], b0 + s_lim * t0))
-        tau1 = min(self._lim[1], max(-self._lim[1], b1 + s_lim * t1))
-        return ForceOutput(np.array((tau0, tau1)), np.array((s * f0, s * f1)), s, False,
-                           '; '.join(reasons), s_sing, s_lim, kind, np.array((b0, b1)))
+        # the largest s_lim <= 1 with |b_i + s_lim·t_i| <= limit_i on both joints
+        if t0 != 0.0:
+            room = (lim0 - b0) if t0 > 0.0 else (lim0 + b0)
+            if abs(t0) > room:
+                fit = (room if room > 0.0 else 0.0) / abs(t0)
+                s_lim = fit if fit < s_lim else s_lim
+        if t1 != 0.0:
+            room = (lim1 - b1) if t1 > 0.0 else (lim1 + b1)
+            if abs(t1) > room:
+                fit = (room if room > 0.0 else 0.0) / abs(t1)
+                s_lim = fit if fit < s_lim else s_lim
+        # The clamp only guards against rounding pushing a joint a hair past its limit.
+        return (_clamp(b0 + s_lim * t0, lim0), _clamp(b1 + s_lim * t1, lim1), s_sing * s_lim,
+                s_sing, s_lim, near, False)
 
     def __call__(self, theta, force, bias=None):
         """Alias of :meth:`torques`."""
         return self.torques(theta, force, bias)
+
+
+#: Reason of a configuration with exactly collinear distal links (no Jacobian).
+COLLINEAR_REASON = 'distal links exactly collinear: the Jacobian does not exist'
+
+
+def unassembled_reason(t1, t2):
+    """Return the reason for motor angles (rad) at which the mechanism does not assemble."""
+    return ('the mechanism does not assemble at theta = '
+            f'{np.degrees(np.array((t1, t2))).round(3).tolist()} deg')
+
+
+def law_reason(kinematics, theta, s_sing, s_lim, near, refused):
+    """
+    Return ``(reason, singularity kind)`` of a :meth:`ForceController.law` result.
+
+    ``theta`` (rad) the sample's motor angles; the kind is '' outside the singularity zone.
+    The reason is '' when the force went through unchanged.
+    """
+    kind = kinematics.singularity(np.asarray(theta, dtype=float)) if near else ''
+    if refused:
+        return f'near a singularity ({kind}): force refused', kind
+    reasons = []
+    if near:
+        reasons.append(f'near a singularity ({kind}): force scaled by {s_sing:.3f}')
+    if s_lim < 1.0:
+        reasons.append(f'torque limit: force scaled by {s_lim:.3f}')
+    return '; '.join(reasons), kind
+
+
+def _clamp(value, limit):
+    """Return min(limit, max(-limit, value)) with the builtins' rules (floats)."""
+    low = -limit
+    value = value if value > low else low
+    return value if value < limit else limit
+
+
+def _call(fast, fn, a, b):
+    """Return a feed-forward source's two torques as floats; (0, 0) if it fails or is bad."""
+    try:
+        if fast is not None:
+            v0, v1 = fast(a, b)
+        else:
+            value = np.asarray(fn(np.array((a, b))), dtype=float).reshape(-1)
+            if value.shape != (2,):
+                return _ZERO_PAIR
+            v0, v1 = float(value[0]), float(value[1])
+    except Exception:  # noqa: BLE001  a broken model must not kill the control loop
+        return _ZERO_PAIR
+    if not (_isfinite(v0) and _isfinite(v1)):
+        return _ZERO_PAIR
+    return v0, v1

@@ -71,9 +71,25 @@ class PlantCompensation:
             return np.zeros(2)
         return self._plant.gravity_torque(q)
 
+    def gravity_torque_xy(self, q1, q2):
+        """
+        Return g(q) as two floats (N·m), the control loop's path.
+
+        (0, 0) without arrays on the flat rig; with a gravity direction it asks the plant
+        model, whose public ``gravity_torque`` answers with an array.
+        """
+        if self._plant is None:
+            return 0.0, 0.0
+        g = self._plant.gravity_torque((q1, q2))
+        return float(g[0]), float(g[1])
+
     def friction_torque(self, qd):
         """Return the friction torque b·q̇ + f_c·tanh(q̇/v_s) (N·m) to add to the command."""
         return self._friction.friction_torque(qd)
+
+    def friction_torque_xy(self, w1, w2):
+        """Return the friction torque of one sample as two floats (N·m), no arrays."""
+        return self._friction.friction_torque_xy(w1, w2)
 
 
 class HapticSetup:

@@ -27,7 +27,10 @@ Parameters are validated (finite; stiffness, damping, margin ≥ 0; normal of un
 :class:`HapticParameterError` (a ValueError) and changes nothing; :meth:`Effect.check`
 returns the reason without raising (for ROS parameter callbacks). Every effect has an
 ``enabled`` flag. Rendering runs on every joint-state message (up to 1 kHz), so it uses plain
-float arithmetic (numpy costs µs per call on 2-vectors); the bench script measures it.
+float arithmetic (numpy costs µs per call on 2-vectors); :meth:`HapticScene.render_xy` is the
+control loop's entry (floats in, floats out, no arrays, no per-effect dict), and
+:meth:`HapticScene.render` gives the same numbers with the per-effect contributions. The bench
+script measures it.
 """
 
 import math
@@ -36,6 +39,8 @@ import numpy as np
 
 #: Largest accepted deviation of a wall normal's length from 1.
 UNIT_TOLERANCE = 1e-6
+
+_isfinite = math.isfinite
 
 
 class HapticParameterError(ValueError):
@@ -318,19 +323,64 @@ class WorkspaceBoundary(Effect):
         return out
 
     def render(self, x, y, vx, vy):
-        """Return (fx, fy, largest penetration of the margin band)."""
+        """
+        Return (fx, fy, largest penetration of the margin band).
+
+        The constraints of :meth:`distances`, in its order and with its expressions, summed
+        without building the list (the control loop's path).
+        """
         margin, k, b = self.margin, self.stiffness, self.damping
-        fx = fy = deepest = 0.0
-        for _, dist, ux, uy in self.distances(x, y):
-            depth = margin - dist
-            if depth <= 0.0:
-                continue
-            deepest = max(deepest, depth)
-            fn = k * depth - b * (ux * vx + uy * vy)
-            if fn > 0.0:
-                fx += fn * ux
-                fy += fn * uy
-        return fx, fy, deepest
+        l0, l1, l2, l3, l4 = self._l
+        (lo1, hi1), (lo2, hi2) = self._limits
+        state = (0.0, 0.0, 0.0)
+        state = self._chain(state, x, y, vx, vy, margin, k, b, 0.0, l1, l2, self._elbows[0],
+                            lo1, hi1)
+        state = self._chain(state, x, y, vx, vy, margin, k, b, l0, l4, l3, self._elbows[1],
+                            lo2, hi2)
+        return _push(state, margin, k, b, y, 0.0, 1.0, vx, vy)  # the base line
+
+    @staticmethod
+    def _chain(state, x, y, vx, vy, margin, k, b, cx, la, lb, elbow, lo, hi):
+        """Add one chain's reach and joint-limit walls to ``state`` (fx, fy, deepest)."""
+        rx, ry = x - cx, y
+        r = math.hypot(rx, ry)
+        if r < 1e-9:
+            return state
+        ux, uy = rx / r, ry / r
+        state = _push(state, margin, k, b, la + lb - r, -ux, -uy, vx, vy)
+        if la != lb:
+            state = _push(state, margin, k, b, r - abs(la - lb), ux, uy, vx, vy)
+        c = (la * la - lb * lb + r * r) / (2.0 * la * r)
+        if not -1.0 < c < 1.0:
+            return state
+        beta = math.acos(c)
+        theta = math.atan2(ry, rx) + elbow * beta
+        mid = 0.5 * (lo + hi)
+        theta = mid + (math.pi - (math.pi - (theta - mid)) % (2.0 * math.pi))
+        dc_dr = 0.5 / la - (la * la - lb * lb) / (2.0 * la * r * r)
+        g_r = -elbow * dc_dr / math.sin(beta)
+        gx = -ry / (r * r) + g_r * ux
+        gy = rx / (r * r) + g_r * uy
+        norm = math.hypot(gx, gy)
+        if not norm > 0.0:
+            return state
+        state = _push(state, margin, k, b, (theta - lo) / norm, gx / norm, gy / norm, vx, vy)
+        return _push(state, margin, k, b, (hi - theta) / norm, -gx / norm, -gy / norm, vx, vy)
+
+
+def _push(state, margin, k, b, dist, ux, uy, vx, vy):
+    """Add one soft one-sided wall at distance ``dist`` along inward ``u`` to ``state``."""
+    depth = margin - dist
+    if depth <= 0.0:
+        return state
+    fx, fy, deepest = state
+    if depth > deepest:
+        deepest = depth
+    fn = k * depth - b * (ux * vx + uy * vy)
+    if fn > 0.0:
+        fx += fn * ux
+        fy += fn * uy
+    return fx, fy, deepest
 
 
 # ---------------------------------------------------------------------- scene
@@ -371,6 +421,7 @@ class HapticScene:
     def __init__(self, effects=()):
         """Add ``effects`` in order."""
         self._effects = {}
+        self._order = ()  # the effects in order, a tuple for render_xy
         for effect in effects:
             self.add(effect)
 
@@ -384,11 +435,14 @@ class HapticScene:
             i += 1
         effect.name = name
         self._effects[name] = effect
+        self._order = tuple(self._effects.values())
         return name
 
     def remove(self, name):
         """Remove and return the effect ``name`` (KeyError if absent)."""
-        return self._effects.pop(name)
+        effect = self._effects.pop(name)
+        self._order = tuple(self._effects.values())
+        return effect
 
     def __getitem__(self, name):
         """Return the effect ``name``."""
@@ -436,3 +490,24 @@ class HapticScene:
                 deepest = depth
             contributions[name] = (ex, ey)
         return SceneOutput(np.array((fx, fy)), deepest, contributions)
+
+    def render_xy(self, x, y, vx, vy):
+        """
+        Return ``(fx, fy, penetration)`` (N, N, m) at (x, y) m moving at (vx, vy) m/s.
+
+        The force and penetration of :meth:`render`, bit for bit, in plain floats: no arrays,
+        no contributions dict (the control loop's entry). A non-finite input gives
+        (0, 0, 0), like :meth:`render`'s ``ok=False``.
+        """
+        if not (_isfinite(x) and _isfinite(y) and _isfinite(vx) and _isfinite(vy)):
+            return 0.0, 0.0, 0.0
+        fx = fy = deepest = 0.0
+        for effect in self._order:
+            if not effect.enabled:
+                continue
+            ex, ey, depth = effect.render(x, y, vx, vy)
+            fx += ex
+            fy += ey
+            if depth > deepest:
+                deepest = depth
+        return fx, fy, deepest

@@ -25,6 +25,11 @@ selectable in :class:`PidConfig` with the thesis behaviour reachable (:meth:`Pid
   overshoots the clamp).
 * ``integral_limit`` (rad·s): a hard bound on |I| (none in the thesis' law).
 
+The law runs in plain float arithmetic, one joint at a time (a numpy call on a 2-vector costs
+more than the whole law): :meth:`JointPid.update` takes and returns arrays,
+:meth:`JointPid.update_into` is the allocation-free two-joint entry of a hard real-time loop
+(floats in, results written into a preallocated object); both run the same per-joint code.
+
 Nothing here imports rclpy; the node only wires parameters and topics around :class:`JointPid`.
 :class:`PidConfig`'s defaults are the thesis' law (rig constants); the node's defaults, units
 and ranges are :data:`fivebar_controller.params.PID_SPEC` (:meth:`PidConfig.from_values`).
@@ -32,6 +37,7 @@ and ranges are :data:`fivebar_controller.params.PID_SPEC` (:meth:`PidConfig.from
 
 from dataclasses import dataclass, fields
 import math
+import sys
 
 import numpy as np
 
@@ -198,10 +204,14 @@ class PidOutput:
 
 class JointPid:
     """
-    Vectorised n-joint PID (default n = 2: theta1, theta2).
+    n-joint PID (default n = 2: theta1, theta2) in plain float arithmetic.
 
-    Call :meth:`update` once per measurement with its timestamp. Invalid input raises
-    ValueError and leaves the controller exactly as it was.
+    Call :meth:`update` (arrays in, a :class:`PidOutput` out) or, for two joints on a hard
+    real-time path, :meth:`update_into` (floats in, results written into a preallocated
+    object, nothing allocated) once per measurement with its timestamp. Both run the same
+    per-joint arithmetic (:func:`_advance`, :func:`_output`), so they agree bit for bit.
+    Invalid input to :meth:`update` raises ValueError and leaves the controller exactly as
+    it was.
     """
 
     def __init__(self, config=None, n=2):
@@ -218,23 +228,24 @@ class JointPid:
         if not isinstance(config, PidConfig):
             raise ValueError(f'config must be a PidConfig, got {type(config).__name__}')
         arrays = config.arrays(self._n)  # validates; raises before anything changes
+        joints = []
+        for j in range(self._n):
+            tau = float(arrays['derivative_filter_tau'][j])
+            ki = float(arrays['ki'][j])
+            limit = float(arrays['integral_limit'][j])
+            joints.append((
+                float(arrays['kp'][j]), ki, float(arrays['kd'][j]),
+                float(arrays['torque_limit'][j]),
+                # exp(-dt/τ) of the filter; None: unfiltered, the raw derivative passes
+                1.0 / tau if tau > 0.0 else None,  # 1/subnormal is inf: exp(-inf) = 0
+                float(arrays['kaw'][j]),
+                # 1/Ki, capped so that a subnormal Ki cannot produce inf·0 = NaN; 0 if Ki = 0
+                min(1.0 / ki, 1e300) if ki > 0.0 else 0.0,
+                limit if math.isfinite(limit) else None))
         self._config = config
-        self._kp = arrays['kp']
-        self._ki = arrays['ki']
-        self._kd = arrays['kd']
-        self._limit = arrays['torque_limit']
-        self._tau_f = arrays['derivative_filter_tau']
-        self._kaw = arrays['kaw']
-        self._integral_limit = arrays['integral_limit']
-        self._neg_limit = -self._limit
-        self._integral_limited = bool(np.any(np.isfinite(self._integral_limit)))
-        self._any_filtered = bool(np.any(self._tau_f > 0.0))
-        self._has_ki = self._ki > 0.0
-        with np.errstate(divide='ignore', over='ignore'):
-            # exp(-dt·inf) = 0: an unfiltered joint passes the raw derivative through.
-            self._inv_tau_f = np.where(self._tau_f > 0.0, 1.0 / self._tau_f, np.inf)
-            # 1/Ki, capped so that a subnormal Ki cannot produce inf·0 = NaN; 0 where Ki = 0.
-            self._inv_ki = np.where(self._has_ki, np.minimum(1.0 / self._ki, 1e300), 0.0)
+        self._joints = tuple(joints)
+        self._use_velocity = config.derivative_on == 'measurement'
+        self._anti_windup = _ANTI_WINDUP_CODES[config.anti_windup]
 
     def set_config(self, config):
         """
@@ -250,8 +261,9 @@ class JointPid:
         change is that the integral is clipped to a smaller ``integral_limit``.
         """
         self._apply_config(config)
-        np.clip(self._integral, -self._integral_limit, self._integral_limit,
-                out=self._integral)
+        integral = self._integral
+        for j, p in enumerate(self._joints):
+            integral[j] = _clip(integral[j], p[_ILIM])
 
     @property
     def config(self):
@@ -266,13 +278,13 @@ class JointPid:
     # ------------------------------------------------------------------ state
     @property
     def integral(self):
-        """Return a copy of the integral state ∫e dt (rad·s)."""
-        return self._integral.copy()
+        """Return a copy of the integral state ∫e dt (rad·s), an array."""
+        return np.array(self._integral)
 
     @property
     def derivative(self):
-        """Return a copy of the (filtered) derivative state (rad/s)."""
-        return self._derivative.copy()
+        """Return a copy of the (filtered) derivative state (rad/s), an array."""
+        return np.array(self._derivative)
 
     def reset(self, integral=None):
         """
@@ -283,18 +295,19 @@ class JointPid:
         raises ValueError and changes nothing.
         """
         if integral is None:
-            new_integral = np.zeros(self._n)
+            values = [0.0] * self._n
         else:
             array = _as_float_array(integral, 'integral')
             if array.ndim == 1 and array.size != self._n:
                 raise ValueError(f'integral has {array.size} values; expected {self._n}')
             if not np.all(np.isfinite(array)):
                 raise ValueError(f'integral must be finite, got {integral!r}')
-            new_integral = np.broadcast_to(array, (self._n,)).copy()
-        self._integral = np.clip(new_integral, -self._integral_limit, self._integral_limit)
-        self._derivative = np.zeros(self._n)
-        self._prev_error = np.zeros(self._n)
-        self._prev_measured = np.zeros(self._n)
+            values = np.broadcast_to(array, (self._n,)).tolist()
+        # lists of floats, changed in place by every update (no allocation per cycle)
+        self._integral = [_clip(v, p[_ILIM]) for v, p in zip(values, self._joints)]
+        self._derivative = [0.0] * self._n
+        self._prev_error = [0.0] * self._n
+        self._prev_measured = [0.0] * self._n
         self._prev_time = None
 
     # ------------------------------------------------------------------ control step
@@ -342,90 +355,195 @@ class JointPid:
             raise ValueError(f't must be a finite number of seconds, got {t!r}') from None
         if not math.isfinite(t):
             raise ValueError(f't must be a finite number of seconds, got {t!r}')
-        use_velocity = self._config.derivative_on == 'measurement'
+        mv = dv = None
         if measured_velocity is not None:
-            measured_velocity = self._vector(measured_velocity, 'measured_velocity')
+            mv = self._vector(measured_velocity, 'measured_velocity').tolist()
         if desired_velocity is not None:
-            desired_velocity = self._vector(desired_velocity, 'desired_velocity')
-        # Overflow is only reachable with absurd magnitudes (e.g. angles near 1e308, a
-        # subnormal dt or Ki); the finiteness checks catch it instead of numpy warning.
-        with np.errstate(all='ignore'):
-            error = desired - measured
-            if not _all_finite(error):
-                raise ValueError('desired - measured overflows; the angles are not plausible')
-            # Everything validated: from here on nothing raises.
-            if self._prev_time is None:
-                dt = 0.0
-                stepped = False
-                if use_velocity and measured_velocity is not None:
-                    raw = -measured_velocity
-                    if desired_velocity is not None:
-                        raw = raw + desired_velocity
-                    self._derivative = raw
-                else:
-                    self._derivative = np.zeros(self._n)
-                self._remember(error, measured, t)
+            dv = self._vector(desired_velocity, 'desired_velocity').tolist()
+        d, m = desired.tolist(), measured.tolist()
+        error = [a - b for a, b in zip(d, m)]
+        # Overflow is only reachable with absurd magnitudes (e.g. angles near 1e308).
+        if not all(map(math.isfinite, error)):
+            raise ValueError('desired - measured overflows; the angles are not plausible')
+        # Everything validated: from here on nothing raises.
+        n = self._n
+        prev = self._prev_time
+        first = prev is None
+        dt = 0.0 if first else t - prev
+        stepped = not first and dt > 0.0 and math.isfinite(dt)
+        torque, unclamped = [0.0] * n, [0.0] * n
+        for j, p in enumerate(self._joints):
+            e = error[j]
+            if first:
+                self._derivative[j] = self._first_derivative(
+                    None if mv is None else mv[j], None if dv is None else dv[j])
+            elif stepped:
+                self._integral[j], self._derivative[j] = _advance(
+                    p, self._use_velocity, self._anti_windup, e, m[j], self._prev_error[j],
+                    self._prev_measured[j], self._integral[j], self._derivative[j], dt,
+                    None if mv is None else mv[j], None if dv is None else dv[j])
+            if first or stepped:
+                self._prev_error[j] = e
+                self._prev_measured[j] = m[j]
+            torque[j], unclamped[j] = _output(p, e, self._integral[j], self._derivative[j])
+        if first or stepped:
+            self._prev_time = t
+        torque, unclamped = np.array(torque), np.array(unclamped)
+        return PidOutput(torque, unclamped, np.array(error), np.array(self._integral),
+                         np.array(self._derivative), torque != unclamped, dt, stepped)
+
+    def update_into(self, out, d1, d2, m1, m2, t, mv1=None, mv2=None, dv1=None, dv2=None):
+        """
+        Run one step of a two-joint PID on plain floats, writing the results into ``out``.
+
+        The hot-path twin of :meth:`update` (same arithmetic, bit for bit): ``d1, d2``
+        desired and ``m1, m2`` measured angles (rad), ``t`` the stamp (s), ``mv1, mv2`` the
+        measured and ``dv1, dv2`` the desired velocities (rad/s; None: not given, decided by
+        ``mv1``/``dv1``). The inputs are not checked: the caller passes finite floats (the
+        controller does). Sets ``out.torque1/2``, ``out.torque_unclamped1/2``,
+        ``out.error1/2``, ``out.integral1/2``, ``out.derivative1/2`` and
+        ``out.saturated1/2`` (any object with those attributes, e.g. a
+        :class:`~fivebar_controller.controller.StepBuffer`) and returns ``stepped``. Nothing
+        is allocated but floats. ValueError if the controller does not have two joints.
+        """
+        if self._n != 2:
+            raise ValueError(f'update_into needs a two-joint PID, this one has {self._n}')
+        e1 = d1 - m1
+        e2 = d2 - m2
+        integral, derivative = self._integral, self._derivative
+        p1, p2 = self._joints
+        prev = self._prev_time
+        if prev is None:
+            stepped = False
+            if self._use_velocity and mv1 is not None:
+                derivative[0] = -mv1 if dv1 is None else -mv1 + dv1
+                derivative[1] = -mv2 if dv1 is None else -mv2 + dv2
             else:
-                dt = t - self._prev_time
-                stepped = dt > 0.0 and math.isfinite(dt)
-                if stepped:
-                    self._step(error, measured, t, dt, use_velocity, measured_velocity,
-                               desired_velocity)
-            unclamped = (self._kp * error + self._ki * self._integral
-                         + self._kd * self._derivative)
-        if not _all_finite(unclamped):
-            unclamped = np.nan_to_num(unclamped, nan=0.0)
-        torque = np.minimum(np.maximum(unclamped, self._neg_limit), self._limit)
-        return PidOutput(torque, unclamped, error.copy(), self._integral.copy(),
-                         self._derivative.copy(), torque != unclamped, dt, stepped)
-
-    def _remember(self, error, measured, t):
-        self._prev_error = error
-        self._prev_measured = measured
-        self._prev_time = t
-
-    def _step(self, error, measured, t, dt, use_velocity, measured_velocity, desired_velocity):
-        """Advance the derivative filter and the integral by one accepted sample."""
-        if use_velocity:
-            if measured_velocity is not None:
-                raw = -measured_velocity
-            else:
-                raw = -(measured - self._prev_measured) / dt
-            if desired_velocity is not None:
-                raw = raw + desired_velocity
+                derivative[0] = derivative[1] = 0.0
+            remember = True
         else:
-            raw = (error - self._prev_error) / dt
-        if self._any_filtered:
-            keep = np.exp(-dt * self._inv_tau_f)
-            derivative = keep * self._derivative + (1.0 - keep) * raw
-        else:
-            derivative = raw
+            dt = t - prev
+            stepped = remember = dt > 0.0 and math.isfinite(dt)
+            if stepped:
+                use_velocity, anti_windup = self._use_velocity, self._anti_windup
+                pe, pm = self._prev_error, self._prev_measured
+                if dv1 is None:
+                    dv2 = None
+                if mv1 is None:
+                    mv2 = None
+                integral[0], derivative[0] = _advance(
+                    p1, use_velocity, anti_windup, e1, m1, pe[0], pm[0], integral[0],
+                    derivative[0], dt, mv1, dv1)
+                integral[1], derivative[1] = _advance(
+                    p2, use_velocity, anti_windup, e2, m2, pe[1], pm[1], integral[1],
+                    derivative[1], dt, mv2, dv2)
+        if remember:
+            pe, pm = self._prev_error, self._prev_measured
+            pe[0] = e1
+            pe[1] = e2
+            pm[0] = m1
+            pm[1] = m2
+            self._prev_time = t
+        i1, i2 = integral
+        r1, r2 = derivative
+        tau1, u1 = _output(p1, e1, i1, r1)
+        tau2, u2 = _output(p2, e2, i2, r2)
+        out.torque1 = tau1
+        out.torque2 = tau2
+        out.torque_unclamped1 = u1
+        out.torque_unclamped2 = u2
+        out.error1 = e1
+        out.error2 = e2
+        out.integral1 = i1
+        out.integral2 = i2
+        out.derivative1 = r1
+        out.derivative2 = r2
+        out.saturated1 = tau1 != u1
+        out.saturated2 = tau2 != u2
+        return stepped
 
-        integral = self._integral + error * dt
-        if self._integral_limited:
-            integral = np.minimum(np.maximum(integral, -self._integral_limit),
-                                  self._integral_limit)
-        mode = self._config.anti_windup
-        if mode != 'none':
-            unclamped = self._kp * error + self._ki * integral + self._kd * derivative
-            if mode == 'conditional':
-                winding = (np.abs(unclamped) > self._limit) & (error * unclamped > 0.0)
-                if winding.any():
-                    integral = np.where(winding, self._integral, integral)
-            else:  # back_calculation
-                excess = (np.minimum(np.maximum(unclamped, self._neg_limit), self._limit)
-                          - unclamped)
-                gain = 1.0 - np.exp(-self._kaw * dt)
-                integral = integral + gain * excess * self._inv_ki
-                if self._integral_limited:
-                    integral = np.minimum(np.maximum(integral, -self._integral_limit),
-                                          self._integral_limit)
+    def _first_derivative(self, mv, dv):
+        """Return ė of a first call: −mv (+ dv) from a given measured velocity, else 0."""
+        if self._use_velocity and mv is not None:
+            return -mv if dv is None else -mv + dv
+        return 0.0
 
-        # Never store a non-finite state (only reachable with absurd magnitudes): such a
-        # joint keeps its previous value.
-        if not (_all_finite(derivative) and _all_finite(integral)):
-            derivative = np.where(np.isfinite(derivative), derivative, self._derivative)
-            integral = np.where(np.isfinite(integral), integral, self._integral)
-        self._derivative = derivative
-        self._integral = integral
-        self._remember(error, measured, t)
+
+# ---------------------------------------------------------------------- per-joint law
+# One joint's parameters, a tuple (see JointPid._apply_config): Kp, Ki, Kd, torque limit,
+# 1/τ_f (None: no filter), kaw, 1/Ki (0 if Ki = 0), integral limit (None: unbounded).
+_ILIM = 7
+_ANTI_WINDUP_CODES = {'none': 0, 'conditional': 1, 'back_calculation': 2}
+_LARGEST = sys.float_info.max
+_exp = math.exp
+_isfinite = math.isfinite
+
+
+def _clip(value, bound):
+    """Return ``value`` clipped to ±bound (None: unbounded); NaN stays NaN."""
+    if bound is None:
+        return value
+    low = -bound
+    value = low if low > value else value
+    return bound if bound < value else value
+
+
+def _advance(p, use_velocity, anti_windup, e, m, prev_e, prev_m, integral, derivative, dt,
+             mv, dv):
+    """
+    Return one joint's (integral, derivative) after an accepted sample (dt > 0, finite).
+
+    ``e`` the error and ``m`` the measurement (rad), ``prev_e``/``prev_m`` those of the
+    previous accepted sample, ``integral``/``derivative`` the state before, ``mv``/``dv`` the
+    measured/desired velocity or None. See the module docstring for the law.
+    """
+    kp, ki, kd, limit, inv_tau, kaw, inv_ki, ilim = p
+    if use_velocity:
+        raw = -mv if mv is not None else -(m - prev_m) / dt
+        if dv is not None:
+            raw = raw + dv
+    else:
+        raw = (e - prev_e) / dt
+    if inv_tau is None:
+        new_d = raw
+    else:
+        keep = _exp(-dt * inv_tau)
+        new_d = keep * derivative + (1.0 - keep) * raw
+    new_i = integral + e * dt
+    if ilim is not None:
+        low = -ilim
+        new_i = low if low > new_i else new_i
+        new_i = ilim if ilim < new_i else new_i
+    if anti_windup == 1:  # conditional: no integration while saturating along the error
+        u = kp * e + ki * new_i + kd * new_d
+        if abs(u) > limit and e * u > 0.0:
+            new_i = integral
+    elif anti_windup == 2:  # back-calculation toward the clamped output
+        u = kp * e + ki * new_i + kd * new_d
+        low = -limit
+        clamped = low if low > u else u
+        clamped = limit if limit < clamped else clamped
+        gain = 1.0 - _exp(-kaw * dt)
+        new_i = new_i + gain * (clamped - u) * inv_ki
+        if ilim is not None:
+            low = -ilim
+            new_i = low if low > new_i else new_i
+            new_i = ilim if ilim < new_i else new_i
+    # Never store a non-finite state (only reachable with absurd magnitudes): the joint
+    # keeps its previous value.
+    if not _isfinite(new_d):
+        new_d = derivative
+    if not _isfinite(new_i):
+        new_i = integral
+    return new_i, new_d
+
+
+def _output(p, e, integral, derivative):
+    """Return one joint's (torque, unclamped torque): Kp·e + Ki·I + Kd·D, clamped."""
+    limit = p[3]
+    u = p[0] * e + p[1] * integral + p[2] * derivative
+    if not _isfinite(u):  # NaN → 0, ±inf → ±largest float (numpy's nan_to_num)
+        u = 0.0 if u != u else (_LARGEST if u > 0.0 else -_LARGEST)
+    low = -limit
+    tau = low if low > u else u
+    return (limit if limit < tau else tau), u

@@ -81,6 +81,13 @@ class MinimumJerkTrajectory:
         self._duration = max(min_duration, PEAK_SPEED_FACTOR * distance / max_speed)
         # Velocity per unit of ds/dτ (m/s).
         self._rate = delta / self._duration if self._duration > 0.0 else np.zeros_like(delta)
+        self._end_time = t0 + self._duration
+        # The 2-D case as plain floats, for sample_xy (the control loop's, no allocation).
+        self._xy = None
+        if start.size == 2:
+            self._xy = (float(start[0]), float(start[1]), float(goal[0]), float(goal[1]),
+                        float(delta[0]), float(delta[1]), float(self._rate[0]),
+                        float(self._rate[1]))
 
     @property
     def start(self):
@@ -105,7 +112,7 @@ class MinimumJerkTrajectory:
     @property
     def end_time(self):
         """Return t0 + T (s)."""
-        return self._t0 + self._duration
+        return self._end_time
 
     @property
     def distance(self):
@@ -126,7 +133,7 @@ class MinimumJerkTrajectory:
 
     def done(self, t):
         """Return True once ``t`` (s) has reached t0 + T."""
-        return _scalar(t, 't') >= self.end_time
+        return _scalar(t, 't') >= self._end_time
 
     def sample(self, t):
         """
@@ -136,11 +143,36 @@ class MinimumJerkTrajectory:
         velocity is zero outside (t0, t0 + T).
         """
         t = _scalar(t, 't')
-        if t >= self.end_time:
+        if t >= self._end_time:
             return self._goal.copy(), np.zeros_like(self._delta)
         if t <= self._t0 or self._duration <= 0.0:
             return self._start.copy(), np.zeros_like(self._delta)
+        s, ds = self._progress(t)
+        return self._start + s * self._delta, ds * self._rate
+
+    def _progress(self, t):
+        """Return (s, ds/dτ) of the time law at ``t`` (s) inside (t0, t0 + T)."""
         tau = min(max((t - self._t0) / self._duration, 0.0), 1.0)
         s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
         ds = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau)
-        return self._start + s * self._delta, ds * self._rate
+        return s, ds
+
+    def sample_xy(self, t):
+        """
+        Return ``(x, y, vx, vy)`` at time ``t`` (s) as plain floats (m, m/s), 2-D paths only.
+
+        The values of :meth:`sample`, bit for bit, without arrays: the control loop's entry.
+        ``t`` must be a finite number (ValueError otherwise, or for a path that is not 2-D).
+        """
+        xy = self._xy
+        if xy is None:
+            raise ValueError(f'sample_xy needs a 2-D path, this one has {self._start.size} '
+                             'dimensions')
+        if not math.isfinite(t):
+            raise ValueError(f't must be a finite number, got {t!r}')
+        if t >= self._end_time:
+            return xy[2], xy[3], 0.0, 0.0
+        if t <= self._t0 or self._duration <= 0.0:
+            return xy[0], xy[1], 0.0, 0.0
+        s, ds = self._progress(t)
+        return xy[0] + s * xy[4], xy[1] + s * xy[5], ds * xy[6], ds * xy[7]

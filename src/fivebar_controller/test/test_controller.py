@@ -1,16 +1,21 @@
 """Controller core: modes, targets, bad samples, bumpless switching, haptic settings (no ROS)."""
 
+import dis
 import math
 import os
+import sys
+import tracemalloc
 
+import fivebar_controller
 from fivebar_controller import stability
-from fivebar_controller.controller import FiveBarController
+from fivebar_controller.controller import _PointInverse, FiveBarController, StepBuffer
 from fivebar_controller.force import FrictionModel
 from fivebar_controller.haptic_setup import HapticSetup
 from fivebar_controller.haptics import VirtualWall
 from fivebar_controller.params import node_spec
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import FiveBarPlant, PlantParams
+import fivebar_kinematics
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.params import RIG_SPEC
 from fivebar_kinematics.rig import HOME_ANGLES, THESIS_STEP_TARGET, TORQUE_LIMIT
@@ -330,3 +335,288 @@ def test_config_files_are_valid_against_the_spec_and_retype_no_rig_value(name):
     assert set(values) - set(spec.names) == daq
     assert not set(values) & set(RIG_SPEC.names)
     spec.validate({k: v for k, v in values.items() if k not in daq})
+
+
+# ---------------------------------------------------------------------- the float entry
+STEP_FIELDS = ('mode', 'torque', 'measured', 'velocity', 'desired', 'error', 'integral',
+               'derivative', 'saturated', 'target', 'end_effector', 'cartesian_error',
+               'force_commanded', 'force_rendered', 'penetration', 'reason', 'volts_per_nm',
+               'voltage_limit')
+
+
+def _same(a, b):
+    """Return True if two step values are equal bit for bit (NaN equal to NaN)."""
+    if isinstance(a, np.ndarray):
+        return (isinstance(b, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype
+                and np.array_equal(a, b, equal_nan=a.dtype.kind == 'f'))
+    if isinstance(a, tuple):
+        return isinstance(b, tuple) and len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, float):
+        return type(b) is float and (a == b or (math.isnan(a) and math.isnan(b)))
+    return type(a) is type(b) and a == b
+
+
+def _assert_step_types(step):
+    for name in ('torque', 'measured', 'velocity', 'desired', 'error', 'integral',
+                 'derivative'):
+        value = getattr(step, name)
+        assert isinstance(value, np.ndarray) and value.shape == (2,), name
+        assert value.dtype == np.float64, name
+    assert step.saturated.dtype == np.bool_ and step.saturated.shape == (2,)
+    for name in ('target', 'end_effector', 'cartesian_error', 'force_commanded',
+                 'force_rendered'):
+        value = getattr(step, name)
+        assert isinstance(value, tuple) and len(value) == 2, name
+        assert all(type(v) is float for v in value), name
+    assert type(step.penetration) is float and isinstance(step.reason, str)
+    assert step.mode in ('idle', 'position', 'force')
+
+
+def _samples(rng, n, sigma=0.01, bad=0.05):
+    """Yield (t, q, qd) for update and (t, q1, q2, v1, v2) for update_into: a random walk."""
+    q = np.array(HOME)
+    t = 0.0
+    for _ in range(n):
+        q = q + rng.normal(0.0, sigma, 2)
+        qd = rng.normal(0.0, 1.0, 2)
+        t += 1e-3 * rng.uniform(0.5, 1.5)
+        sample = (t, q.copy(), qd)
+        if rng.uniform() < bad:
+            kind = int(rng.integers(0, 9))
+            sample = [(t, np.array([math.nan, q[1]]), qd), (t, q, np.array([math.inf, 0.0])),
+                      (t, q, None), (t, np.array([math.pi, 0.0]), qd),  # does not assemble
+                      (t - 0.01, q, qd), (math.nan, q, qd), (t, np.array([q[0]]), qd),
+                      (t, np.radians([60.0, 120.0]), qd),  # distal links collinear
+                      (t, np.radians([60.0, 120.0]) + rng.normal(0.0, 0.02, 2), qd)][kind]
+        t_s, q_s, qd_s = sample
+        floats = (t_s, *(q_s.tolist() if q_s.shape == (2,) else (math.nan, math.nan)),
+                  *(qd_s.tolist() if qd_s is not None else (math.nan, math.nan)))
+        yield sample, floats
+
+
+def _scenario(name):
+    """Return (controller factory, {cycle: action(controller)}) of a named scenario."""
+    rng = np.random.default_rng(sum(map(ord, name)))
+    actions = {}
+    if name.startswith('position'):
+        overrides = {'position_thesis': dict(derivative_on='error', anti_windup='none'),
+                     'position_filter': dict(derivative_filter_tau=0.005, kp=2.0,
+                                             anti_windup='back_calculation',
+                                             integral_limit=0.05),
+                     'position_min_jerk': dict(approach='min_jerk', approach_speed=0.05)}
+        over = overrides.get(name, {})
+
+        def factory():
+            c = FiveBarController.from_values(node_spec().validate(over), KIN)
+            c.update(0.0, HOME, [0.0, 0.0])
+            c.set_target_point(THESIS_STEP_TARGET)
+            return c
+        actions[900] = lambda c: c.set_target_point((0.02, 0.15))
+        actions[1500] = lambda c: c.set_target_joints(np.radians([120.0, 60.0]))
+        actions[2100] = lambda c: c.set_target_point((0.05, 0.12))
+        actions[2400] = lambda c: c.set_pid_config(PidConfig(kp=0.5, anti_windup='conditional'))
+        actions[2600] = lambda c: c.set_torque_limit(0.05)
+        return factory, actions
+    effects = {'force_spring': {'spring.enabled': True},
+               'force_wall': {'wall.enabled': True, 'wall.offset': 0.19},
+               'force_boundary': {'boundary.enabled': True, 'boundary.margin': 0.02},
+               'force_viscous': {'viscous.damping': 0.002},
+               'force_refuse': {'wall.enabled': True, 'wall.offset': 0.19,
+                                'singularity_policy': 'refuse'},
+               'force_all': {'spring.enabled': True, 'wall.enabled': True,
+                             'boundary.enabled': True, 'viscous.damping': 0.001,
+                             'compensation.friction': 0.1, 'wall.stiffness': 5.0},
+               'switching': {'spring.enabled': True, 'wall.enabled': True,
+                             'wall.offset': 0.19}}[name]
+    plant = PlantParams(gravity_direction=(0.0, -1.0)) if name == 'force_all' else None
+
+    def factory():
+        spec = node_spec('force' if name != 'switching' else 'position')
+        c = FiveBarController.from_values(spec.validate({'switch_time': 0.05}), KIN)
+        HapticSetup(KIN, plant).apply(c, effects)
+        c.set_force_command((0.3, -0.2))
+        c.set_target_point(THESIS_STEP_TARGET)
+        return c
+    actions[1000] = lambda c: c.set_force_command((5.0, 5.0))  # saturates
+    actions[2000] = lambda c: c.set_force_command((0.0, 0.1))
+    if name == 'force_all':
+        actions[1500] = lambda c: HapticSetup(KIN, plant).apply(
+            c, {'compensation.gravity': 1.0, 'compensation.friction': 0.5,
+                'wall.stiffness': 3.0, 'spring.enabled': False})
+    if name == 'switching':
+        for k in range(100, 3000, 350):
+            actions[k] = (lambda mode: lambda c: c.set_mode(mode))(
+                ['force', 'position', 'idle'][(k // 350) % 3])
+        actions[1700] = lambda c: c.reset()
+        actions[1800] = lambda c: c.set_target_point((0.03, 0.1))
+        actions[2500] = lambda c: c.set_switch_time(0.0)
+    for k in rng.integers(0, 3000, 8).tolist():
+        actions.setdefault(k, 'zero')  # a stale sample: zero() / zero_into()
+    return factory, actions
+
+
+@pytest.mark.parametrize('name', ['position_default', 'position_thesis', 'position_filter',
+                                  'position_min_jerk', 'force_spring', 'force_wall',
+                                  'force_boundary', 'force_viscous', 'force_refuse', 'force_all',
+                                  'switching'])
+def test_update_into_and_update_agree_bit_for_bit(name):
+    factory, actions = _scenario(name)
+    a, b = factory(), factory()
+    buf = StepBuffer()
+    reasons = set()
+    for k, (sample, floats) in enumerate(_samples(np.random.default_rng(len(name)), 3000)):
+        action = actions.get(k)
+        if action == 'zero':
+            step = a.zero(sample[1], (0.0, 0.0), reason='stale')
+            b.zero_into(buf, 'stale', *sample[1].tolist()[:2] * (sample[1].size == 2))
+            if sample[1].size != 2:
+                continue
+        else:
+            if action is not None:
+                action(a)
+                action(b)
+            step = a.update(*sample)
+            b.update_into(buf, *floats)
+        _assert_step_types(step)
+        other = buf.to_step()
+        for field in STEP_FIELDS:
+            assert _same(getattr(step, field), getattr(other, field)), (k, field)
+        assert np.array_equal(step.voltage, [buf.voltage1, buf.voltage2])
+        reasons.add(_kind(step.reason))
+    assert len(reasons) >= 3, reasons  # the run went through several kinds of cycle
+
+
+def _kind(reason):
+    return reason.split(' (')[0].split(':')[0].split(' at ')[0]
+
+
+def test_the_runs_cover_every_kind_of_cycle():
+    kinds = set()
+    for name in ('position_min_jerk', 'force_all', 'force_refuse', 'switching'):
+        factory, actions = _scenario(name)
+        c = factory()
+        for k, (sample, _) in enumerate(_samples(np.random.default_rng(len(name)), 3000)):
+            if callable(actions.get(k)):
+                actions[k](c)
+            kinds.add(_kind(c.update(*sample).reason))
+    assert kinds >= {'', 'idle', 'no target yet', 'torque limit', 'near a singularity',
+                     'joint state is not two finite angles',
+                     'the mechanism does not assemble'}, kinds
+
+
+def test_min_jerk_inverse_kinematics_is_solve_inverse_bit_for_bit():
+    inverse = _PointInverse(KIN)
+    rng = np.random.default_rng(3)
+    solved = 0
+    for x, y in np.column_stack((rng.uniform(-0.15, 0.25, 20000),
+                                 rng.uniform(-0.02, 0.25, 20000))).tolist():
+        res = KIN.solve_inverse((x, y))
+        mine = inverse(x, y)
+        assert (mine is not None) == res.ok, (x, y, res.reason)
+        if res.ok:
+            assert mine[:2] == res.motor_angles
+            assert mine[2:] == tuple(res.jacobian.reshape(4).tolist())
+            solved += 1
+    assert 2000 < solved < 19000
+
+
+# Opcodes that build a container or a string (tuples are allowed: multiple return values).
+_BUILDING = {'BUILD_LIST', 'BUILD_MAP', 'BUILD_SET', 'BUILD_STRING', 'BUILD_CONST_KEY_MAP',
+             'FORMAT_VALUE', 'FORMAT_SIMPLE', 'FORMAT_WITH_SPEC', 'LIST_APPEND', 'SET_ADD',
+             'MAP_ADD', 'LIST_EXTEND', 'DICT_UPDATE', 'DICT_MERGE', 'BUILD_SLICE',
+             'LIST_TO_TUPLE', 'MAKE_FUNCTION'}
+
+
+def _traced(fn, *args):
+    """Run ``fn(*args)``; return (executed opcode names, code objects, C functions called)."""
+    opcodes, codes, c_calls = set(), set(), set()
+
+    def trace(frame, event, arg):
+        frame.f_trace_opcodes = True
+        if event == 'call':
+            codes.add(frame.f_code)
+        elif event == 'opcode':
+            opcodes.add(dis.opname[frame.f_code.co_code[frame.f_lasti]])
+        return trace
+
+    def profile(frame, event, arg):
+        if event == 'c_call':
+            c_calls.add(arg)
+
+    sys.settrace(trace)
+    sys.setprofile(profile)
+    try:
+        fn(*args)
+    finally:
+        sys.settrace(None)
+        sys.setprofile(None)
+    return opcodes, codes, c_calls
+
+
+def _every_path_controllers():
+    """Yield (controller, samples) that take update_into through every branch."""
+    for name in ('position_default', 'position_filter', 'position_min_jerk', 'force_all',
+                 'force_refuse', 'switching'):
+        factory, actions = _scenario(name)
+        c = factory()
+        if name == 'force_all':  # the flat rig: PlantCompensation answers in floats
+            HapticSetup(KIN).apply(c, {'compensation.friction': 0.1, 'wall.stiffness': 5.0})
+        yield c, [s for s, _ in zip(_samples(np.random.default_rng(1), 600, bad=0.1),
+                                    range(600))], actions
+
+
+def test_update_into_builds_no_container_and_calls_no_numpy():
+    buf = StepBuffer()
+    packages = tuple(os.path.dirname(os.path.realpath(m.__file__))
+                     for m in (fivebar_controller, fivebar_kinematics))
+    for c, samples, actions in _every_path_controllers():
+        for k, (_, floats) in enumerate(samples):
+            if callable(actions.get(k)):
+                actions[k](c)
+            opcodes, codes, c_calls = _traced(c.update_into, buf, *floats)
+            assert not opcodes & _BUILDING, (k, opcodes & _BUILDING)
+            for code in codes:
+                # only the two packages' code: no numpy, no dataclass __init__, nothing else
+                assert os.path.dirname(os.path.realpath(code.co_filename)) in packages, \
+                    (k, code)
+            for fn in c_calls:
+                assert not (getattr(fn, '__module__', None) or '').startswith('numpy'), fn
+                assert not isinstance(fn, np.ufunc), fn
+
+
+def test_update_into_allocates_nothing_that_stays():
+    buf = StepBuffer()
+    rng = np.random.default_rng(5)
+    for c, _, _ in _every_path_controllers():
+        samples = [f for _, f in _samples(rng, 21000, sigma=0.002, bad=0.02)]
+        for floats in samples[:1000]:  # warm-up: first-time caches of the interpreter
+            c.update_into(buf, *floats)
+        tracemalloc.start()
+        try:
+            start = tracemalloc.get_traced_memory()[0]
+            for floats in samples[1000:11000]:
+                c.update_into(buf, *floats)
+            middle = tracemalloc.get_traced_memory()[0]
+            for floats in samples[11000:]:
+                c.update_into(buf, *floats)
+            end = tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+        # bounded, not growing with the cycles (an array kept per cycle: 1 MB per 10 000)
+        assert abs(middle - start) < 2000 and abs(end - middle) < 500, (start, middle, end)
+
+
+def test_step_buffer_converts_to_the_control_step_and_formats_reasons_on_demand():
+    c = make(mode='force', switch_time=0.0)
+    c.set_force_command((5.0, 5.0))
+    buf = c.update_into(StepBuffer(), 0.0, *HOME.tolist(), 0.0, 0.0)
+    assert buf._reason == '' and buf._lazy  # numbers stored, no text built in the cycle
+    assert buf.reason.startswith('torque limit: force scaled by 0.')
+    assert buf.to_step().reason == buf.reason == c.update(0.0, HOME, [0.0, 0.0]).reason
+    buf.reason = 'set by hand'
+    assert buf.reason == 'set by hand'
+    assert set(StepBuffer.FLOAT_FIELDS) <= set(StepBuffer.__slots__)
+    assert all(isinstance(getattr(buf, f), (float, bool)) for f in StepBuffer.FLOAT_FIELDS)
+    c.update_into(buf, 1e-3, math.pi, 0.0)
+    assert buf.reason.startswith('the mechanism does not assemble at theta = [180.0, 0.0]')
+    assert 'StepBuffer' in repr(buf)

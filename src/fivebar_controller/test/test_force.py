@@ -2,7 +2,8 @@
 
 import math
 
-from fivebar_controller.force import ForceController, FrictionModel, singularity_scale
+from fivebar_controller.force import (ForceController, FrictionModel, law_reason,
+                                      singularity_scale)
 from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.geometry import FiveBarGeometry
 from fivebar_kinematics.kinematics import FiveBarKinematics
@@ -301,3 +302,69 @@ def test_plant_gravity_compensation_holds_the_plant():
     plant.reset(q0)
     plant.advance(0.5)  # without compensation it falls
     assert np.max(np.abs(plant.state.q - q0)) > 1e-2
+
+
+class _FastModel(_Model):
+    """The same source with the plain-float methods of the control loop's path."""
+
+    def gravity_torque_xy(self, q1, q2):
+        g = self.gravity_torque((q1, q2))
+        return float(g[0]), float(g[1])
+
+    def friction_torque_xy(self, w1, w2):
+        return 0.001 * w1, 0.001 * w2
+
+
+def test_feedforward_xy_is_feedforward_with_or_without_float_methods():
+    rng = np.random.default_rng(8)
+    for model in (_Model(), _FastModel(), FrictionModel(0.002, 0.003, 0.05)):
+        ctrl = ForceController(KIN, compensation=model, friction_gain=0.7)
+        for q, qd in zip(rng.uniform(0.3, 2.8, (500, 2)), rng.normal(0.0, 3.0, (500, 2))):
+            b = ctrl.feedforward(q, qd)
+            assert ctrl.feedforward_xy(*q.tolist(), *qd.tolist()) == tuple(b.tolist())
+            assert ctrl.feedforward_xy(*q.tolist()) == tuple(ctrl.feedforward(q).tolist())
+        assert ctrl.feedforward_xy(None, None, 1.0, 1.0) == tuple(
+            ctrl.feedforward([math.nan, 0.0], [1.0, 1.0]).tolist())
+
+    class Broken(_FastModel):
+        def friction_torque_xy(self, w1, w2):
+            raise RuntimeError('model broke')
+
+        def gravity_torque_xy(self, q1, q2):
+            return math.nan, 0.0
+    ctrl = ForceController(KIN, compensation=Broken())
+    assert ctrl.feedforward_xy(1.0, 1.0, 1.0, 1.0) == (0.0, 0.0)
+
+
+def test_friction_torque_xy_is_friction_torque():
+    model = FrictionModel((0.001, 0.002), (0.003, 0.001), 0.02)
+    qd = np.random.default_rng(9).normal(0.0, 0.1, (1000, 2))
+    batch = model.friction_torque(qd)  # numpy's tanh on the batch: within an ulp
+    for w, row in zip(qd, batch):
+        single = model.friction_torque(w)
+        assert tuple(single.tolist()) == model.friction_torque_xy(*w.tolist())
+        np.testing.assert_allclose(single, row, rtol=1e-15, atol=1e-18)
+
+
+def test_law_is_what_torques_reports():
+    ctrl = ForceController(KIN)
+    rng = np.random.default_rng(10)
+    near = limited = 0
+    thetas = np.vstack((THETAS, _sweep_to_singularity('collinear')[::40]))
+    for theta in thetas:
+        sample, _ = ctrl.sample(theta)
+        f = rng.normal(0.0, 3.0, 2)
+        b = rng.uniform(-0.05, 0.05, 2)
+        out = ctrl.torques(theta, f, bias=b, sample=sample)
+        tau0, tau1, s, s_sing, s_lim, is_near, refused = ctrl.law(
+            sample.jacobian, sample.measures, *f.tolist(), *b.tolist())
+        assert (tau0, tau1) == tuple(out.torque.tolist()) and not refused
+        assert (s, s_sing, s_lim) == (out.scale, out.singularity_scale, out.limit_scale)
+        assert law_reason(KIN, sample.theta, s_sing, s_lim, is_near, refused) == (
+            out.reason, out.singularity)
+        near += is_near
+        limited += s_lim < 1.0
+    assert near > 20 and limited > 20
+    ctrl.singularity_policy = 'refuse'
+    sample, _ = ctrl.sample(_sweep_to_singularity('collinear')[-1])
+    assert ctrl.law(sample.jacobian, sample.measures, 1.0, 1.0)[5:] == (True, True)

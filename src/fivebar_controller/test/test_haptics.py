@@ -208,3 +208,53 @@ def test_scene_bad_input_gives_zero_force(p, v):
     out = scene.render(p, v)
     assert not out.ok and out.reason
     np.testing.assert_array_equal(out.force, (0.0, 0.0))
+
+
+def _distances_reference(boundary, x, y, vx, vy):
+    """Return the boundary's force summed over distances() (the list render does not build)."""
+    fx = fy = deepest = 0.0
+    for _, dist, ux, uy in boundary.distances(x, y):
+        depth = boundary.margin - dist
+        if depth <= 0.0:
+            continue
+        deepest = max(deepest, depth)
+        fn = boundary.stiffness * depth - boundary.damping * (ux * vx + uy * vy)
+        if fn > 0.0:
+            fx += fn * ux
+            fy += fn * uy
+    return fx, fy, deepest
+
+
+def test_boundary_render_is_the_sum_over_distances_bit_for_bit():
+    rng = np.random.default_rng(2)
+    for margin in (0.0, 0.002, 0.02, 0.1):
+        boundary = WorkspaceBoundary(KIN, margin, 15.0, 0.3)
+        pushed = 0
+        for x, y, vx, vy in np.column_stack((rng.uniform(-0.15, 0.25, 3000),
+                                             rng.uniform(-0.02, 0.25, 3000),
+                                             rng.normal(0.0, 1.0, (3000, 2)))).tolist():
+            out = boundary.render(x, y, vx, vy)
+            assert out == _distances_reference(boundary, x, y, vx, vy)
+            pushed += out[2] > 0.0
+        assert margin == 0.0 or pushed > 100
+    on_axis = WorkspaceBoundary(KIN, 0.01, 15.0)
+    assert on_axis.render(0.0, 0.0, 0.0, 0.0) == _distances_reference(on_axis, 0.0, 0.0, 0.0,
+                                                                      0.0)
+
+
+def test_render_xy_is_render_bit_for_bit():
+    scene = HapticScene([SpringDamper((0.04, 0.13), 100.0, 0.5),
+                         VirtualWall((0.0, 1.0), 0.10, 15.0, 0.3),
+                         WorkspaceBoundary(KIN, 0.01, 15.0, 0.1), ViscousField(0.02),
+                         VirtualWall((0.6, 0.8), 0.1, 40.0, 0.0)])
+    rng = np.random.default_rng(4)
+    for k, (x, y, vx, vy) in enumerate(np.column_stack(
+            (rng.uniform(-0.1, 0.2, 4000), rng.uniform(-0.01, 0.25, 4000),
+             rng.normal(0.0, 1.0, (4000, 2)))).tolist()):
+        if k == 2000:
+            scene.update('wall', enabled=False)
+            scene.remove('spring')
+        out = scene.render((x, y), (vx, vy))
+        assert scene.render_xy(x, y, vx, vy) == (out.force[0], out.force[1], out.penetration)
+    for bad in ((math.nan, 0.1, 0.0, 0.0), (0.0, 0.1, math.inf, 0.0)):
+        assert scene.render_xy(*bad) == (0.0, 0.0, 0.0)

@@ -455,3 +455,46 @@ def test_per_joint_filter_and_integral_limit():
     for k in range(2, 10):
         out = pid.update([1.0, 1.0], [0.0, 0.0], k * DT, measured_velocity=[1.0, 1.0])
     np.testing.assert_allclose(out.integral, [0.01, 9 * DT])
+
+
+class _Out:
+    """What JointPid.update_into writes into."""
+
+
+@pytest.mark.parametrize('derivative_on', DERIVATIVE_MODES)
+@pytest.mark.parametrize('anti_windup', ANTI_WINDUP_MODES)
+def test_update_into_is_update_bit_for_bit(derivative_on, anti_windup):
+    config = PidConfig(kp=0.8, ki=2.0, kd=0.05, torque_limit=[0.1, 0.05],
+                       derivative_on=derivative_on, anti_windup=anti_windup, kaw=20.0,
+                       derivative_filter_tau=[0.0, 0.01], integral_limit=[0.02, math.inf])
+    a, b = JointPid(config), JointPid(config)
+    rng = np.random.default_rng(len(derivative_on) + 7 * len(anti_windup))
+    out = _Out()
+    t = 0.0
+    for k in range(4000):
+        t += rng.uniform(-0.002, 0.006)  # duplicate and out-of-order stamps too
+        desired, measured = rng.normal(0.0, 0.5, 2), rng.normal(0.0, 0.5, 2)
+        mv = rng.normal(0.0, 2.0, 2) if k % 3 else None
+        dv = rng.normal(0.0, 1.0, 2) if k % 5 == 0 else None
+        if k % 997 == 0:
+            a.reset(integral=[0.01, -0.01])
+            b.reset(integral=[0.01, -0.01])
+        ref = a.update(desired, measured, t, measured_velocity=mv, desired_velocity=dv)
+        stepped = b.update_into(out, *desired.tolist(), *measured.tolist(), t,
+                                *(mv.tolist() if mv is not None else (None, None)),
+                                *(dv.tolist() if dv is not None else (None, None)))
+        assert stepped == ref.stepped
+        for j in range(2):
+            n = j + 1
+            assert getattr(out, f'torque{n}') == ref.torque[j]
+            assert getattr(out, f'torque_unclamped{n}') == ref.torque_unclamped[j]
+            assert getattr(out, f'error{n}') == ref.error[j]
+            assert getattr(out, f'integral{n}') == ref.integral[j]
+            assert getattr(out, f'derivative{n}') == ref.derivative[j]
+            assert getattr(out, f'saturated{n}') == ref.saturated[j]
+            assert type(getattr(out, f'torque{n}')) is float
+            assert type(getattr(out, f'saturated{n}')) is bool
+    np.testing.assert_array_equal(a.integral, b.integral)
+    np.testing.assert_array_equal(a.derivative, b.derivative)
+    with pytest.raises(ValueError, match='two-joint'):
+        JointPid(n=3).update_into(out, 0.0, 0.0, 0.0, 0.0, 0.0)

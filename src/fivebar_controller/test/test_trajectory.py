@@ -179,3 +179,16 @@ def test_subnormal_distance_keeps_the_speed_bound():
     traj = MinimumJerkTrajectory((0.0, 0.0), (0.0, tiny), 0.0, 1.0, min_duration=tiny)
     speeds = [np.linalg.norm(traj.sample(t)[1]) for t in np.linspace(0.0, traj.duration, 11)]
     assert max(speeds) <= 1.0 * (1.0 + 1e-9)
+
+
+def test_sample_xy_is_sample_bit_for_bit():
+    for args in (((0.0, 0.1), (0.05, 0.15), 1.0, 0.05), ((0.02, 0.1), (0.02, 0.1), 0.0, 0.1),
+                 ((0.0, 0.1), (1e-9, 0.1), 0.0, 0.01, 0.5)):
+        traj = MinimumJerkTrajectory(*args)
+        for t in np.linspace(-1.0, traj.end_time + 1.0, 2001).tolist() + [traj.end_time]:
+            p, v = traj.sample(t)
+            assert traj.sample_xy(t) == (p[0], p[1], v[0], v[1])
+    with pytest.raises(ValueError, match='2-D'):
+        MinimumJerkTrajectory((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 0.0, 1.0).sample_xy(0.5)
+    with pytest.raises(ValueError, match='finite'):
+        traj.sample_xy(math.nan)
