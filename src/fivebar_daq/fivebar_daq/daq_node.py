@@ -337,8 +337,9 @@ class HardwareNode(LifecycleNode):
             self.get_logger().error(f'activate failed: {one_line(exc, _PLAIN)}; {OUTPUTS_SAFE}')
             return TransitionCallbackReturn.FAILURE
         self.get_logger().info(
-            'active: enable ' + ('LOW (e-stop latched: call /fivebar/reset)' if self._estop
-                                 else 'high') + f', publishing /joint_states at '
+            'active: enable ' + (f'LOW (e-stop latched: call '
+                                 f'{self.resolve_service_name("fivebar/reset")})'
+                                 if self._estop else 'high') + f', publishing /joint_states at '
             f'{self._core.rate_hz:g} Hz, I/O thread {self._thread.scheduling}')
         if 'refused' in self._thread.scheduling:
             self.get_logger().warning(
@@ -487,7 +488,8 @@ class HardwareNode(LifecycleNode):
         core = self._core
         ok = core.estop() if core is not None else True
         response.success = ok
-        response.message = ('e-stop latched: 0 V, enable low until /fivebar/reset' if ok else
+        reset = self.resolve_service_name('fivebar/reset')  # e.g. /rig1/fivebar/reset
+        response.message = (f'e-stop latched: 0 V, enable low until {reset}' if ok else
                             'e-stop latched but a 0 V or enable write failed: check the rig')
         self.get_logger().warning(response.message)
         return response
