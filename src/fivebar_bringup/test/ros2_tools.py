@@ -65,7 +65,9 @@ def run(line, domain, cwd, timeout=60.0):
     Run command ``line`` to its end; return ``(exit status, output)``.
 
     Its own session, stdin from /dev/null, stdout and stderr together. After ``timeout`` s the
-    session is killed and AssertionError raised with the output so far.
+    session is killed and AssertionError raised with the output so far. What a command that
+    ended leaves behind on purpose lives on: the ros2 daemon a verb spawns stays in the
+    verb's session (stop it with :func:`daemon_stop`).
     """
     process = subprocess.Popen(shell_command(line, cwd), env=env(domain),
                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
@@ -77,8 +79,6 @@ def run(line, domain, cwd, timeout=60.0):
         out, _ = process.communicate()
         raise AssertionError(f'{line!r} did not end within {timeout:g} s:\n'
                              f'{out.decode(errors="replace")}') from None
-    finally:
-        _killpg(process.pid)  # anything the command left behind in its session
     return process.returncode, out.decode(errors='replace')
 
 
