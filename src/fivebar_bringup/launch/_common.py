@@ -225,8 +225,20 @@ def _sigterm_like_sigint(context):
         context.emit_event_sync(Shutdown(reason='SIGTERM to launch', due_to_sigint=False))
 
     manager.handle(signal.SIGTERM, on_sigterm)
-    if not callable(signal.getsignal(signal.SIGTERM)):
-        signal.signal(signal.SIGTERM, lambda signum, frame: None)  # the manager handles it
+    previous = signal.getsignal(signal.SIGTERM)
+    previous = getattr(previous, 'fivebar_previous', previous)  # ours, of an earlier run
+    if callable(previous):
+        return None  # a Python handler is there: the manager sees SIGTERM
+
+    def python_handler(signum, frame):
+        # the manager does the work while this launch runs; after it (an in-process
+        # LaunchService, e.g. under launch_testing) SIGTERM is what it was before
+        if getattr(AsyncSafeSignalManager, '_AsyncSafeSignalManager__current', None) is manager:
+            return
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+        os.kill(os.getpid(), signum)
+    python_handler.fivebar_previous = previous
+    signal.signal(signal.SIGTERM, python_handler)
     return None
 
 

@@ -21,9 +21,10 @@ in launch's output and the graph, and always stops it. Checked:
 - ``view:=true`` includes fivebar_description's view.launch.py (and says so where it is not
   installed).
 
-launch_testing is not used: every case here is about ``ros2 launch`` as a user runs it (its
-signal handling, its exit), which an in-process LaunchService under launch_testing does not
-show.
+Every case here is about ``ros2 launch`` as a user runs it (its signal handling, its exit),
+which an in-process LaunchService does not show; sim.launch.py under launch_testing (where
+that fits: the session up, every node exits 0 when the launch ends it) is
+test_launch_testing.py.
 """
 
 import glob
