@@ -227,44 +227,23 @@ class _PidResult:
 
 
 # Indices of the loop-closure tuple (fivebar_kinematics.kinematics.make_chain).
-_X, _Y, _SIN_D, _J00 = (CHAIN_FIELDS.index(name) for name in ('x', 'y', 'sin_d', 'j00'))
+_J00 = CHAIN_FIELDS.index('j00')
 
 
 class _PointInverse:
     """
-    ``FiveBarKinematics.solve_inverse`` of one point in plain floats: angles and Jacobian.
-
-    The same checks (base line, reach of both chains, joint limits, the configured assembly)
-    with the same expressions in the same order, so the motor angles are bit for bit those of
-    ``solve_inverse``; no result object, no reason text (the minimum-jerk path needs neither).
+    The minimum-jerk path's inverse kinematics: ``FiveBarKinematics.inverse_angles`` (the one
+    home of the closed forms, in floats) with the Jacobian at the solution; no result object,
+    no reason text.
     """
 
     def __init__(self, kinematics):
-        g = kinematics.geometry
-        self._l = (float(g.l0), float(g.l1), float(g.l2), float(g.l3), float(g.l4))
-        self._branch = (g.elbow1, g.elbow2, g.theta1_min, g.theta1_max, g.theta2_min,
-                        g.theta2_max)
-        self._chain = kinematics.chain
+        self._solve = kinematics.inverse_angles
 
     def __call__(self, x, y):
         """Return (θ1, θ2, j00, j01, j10, j11) for the point (x, y) m, or None."""
-        if y <= 0.0:
-            return None
-        l0, l1, l2, l3, l4 = self._l
-        r1 = math.hypot(x, y)
-        r2 = math.hypot(x - l0, y)
-        if r1 > l1 + l2 or r1 < abs(l1 - l2) or r2 > l4 + l3 or r2 < abs(l4 - l3):
-            return None
-        beta1 = math.acos(max(-1.0, min(1.0, (l1 * l1 - l2 * l2 + r1 * r1) / (2 * l1 * r1))))
-        beta2 = math.acos(max(-1.0, min(1.0, (l4 * l4 - l3 * l3 + r2 * r2) / (2 * l4 * r2))))
-        elbow1, elbow2, lo1, hi1, lo2, hi2 = self._branch
-        two_pi = 2.0 * math.pi
-        t1 = lo1 + (math.atan2(y, x) + elbow1 * beta1 - lo1) % two_pi
-        t2 = lo2 + (math.atan2(y, x - l0) + elbow2 * beta2 - lo2) % two_pi
-        if not (t1 <= hi1 and t2 <= hi2):
-            return None
-        c = self._chain(t1, t2)
-        if c is None or c[_SIN_D] == 0.0 or math.hypot(c[_X] - x, c[_Y] - y) > 1e-9:
+        code, t1, t2, c = self._solve(x, y)
+        if code:
             return None
         return t1, t2, c[_J00], c[_J00 + 1], c[_J00 + 2], c[_J00 + 3]
 

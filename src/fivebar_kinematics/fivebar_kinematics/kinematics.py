@@ -76,6 +76,7 @@ CHAIN_FIELDS = ('c1', 's1', 'c2', 's2', 'ax', 'ay', 'bx', 'by', 'd', 'x', 'y',
                 'u2x', 'u2y', 'u3x', 'u3y', 'sin_d', 'sin_a', 'cos_a', 'sin_b', 'cos_b',
                 'sin_d_guarded', 'dpsi2_dt1', 'dpsi2_dt2', 'dpsi3_dt1', 'dpsi3_dt2',
                 'j00', 'j01', 'j10', 'j11')
+_CHAIN_X, _CHAIN_Y, _CHAIN_SIN_D = (CHAIN_FIELDS.index(name) for name in ('x', 'y', 'sin_d'))
 # sin_d, sin_a, cos_a, sin_b, cos_b: the angles between links (for the singularity names)
 _ANGLES = slice(CHAIN_FIELDS.index('sin_d'), CHAIN_FIELDS.index('cos_b') + 1)
 
@@ -506,33 +507,68 @@ class FiveBarKinematics:
         if not np.all(np.isfinite(p)):
             return InverseResult(False, 'target must be finite (got NaN or inf)')
         x, y = float(p[0]), float(p[1])
+        code, t1, t2, _ = self.inverse_angles(x, y)
+        if code:
+            return InverseResult(False, self._inverse_reason(code, x, y, t1, t2))
+        _, passive, jac, kind, cond = self._describe(t1, t2)
+        return InverseResult(True, '', (t1, t2), passive, jac, kind, cond)
+
+    def inverse_angles(self, x, y):
+        """
+        Return ``(code, θ1, θ2, chain)``: the inverse kinematics of one finite point in floats.
+
+        The one home of the inverse closed forms (``solve_inverse`` adds the input checks and
+        the reasons; the controller's minimum-jerk path calls this every cycle). ``code`` is
+        '' when solved (``chain``: the :func:`make_chain` tuple at the solution), else one of
+        'below' (on or below the base line), 'far1'/'near1' (outside the annulus of the left
+        chain, from O), 'far2'/'near2' (the right chain, from C), 'limit' (past a joint limit;
+        θ1, θ2 are the representatives found) or 'assembly' (reachable only with the distal
+        links crossed the other way). The motor angles are the representatives (modulo 2π)
+        at or above each joint's lower limit.
+        """
         l0, l1, l2, l3, l4 = self._l
         if y <= 0.0:
-            return InverseResult(False, f'target y = {y:.4f} m is on or below the base line; '
-                                        'the workspace is y > 0')
-        for name, r, la, lb in (('left chain (from O)', math.hypot(x, y), l1, l2),
-                                ('right chain (from C)', math.hypot(x - l0, y), l4, l3)):
-            if r > la + lb:
-                return InverseResult(False, f'target is out of reach of the {name}: distance '
-                                            f'{r:.4f} m > {la + lb:.4f} m')
-            if r < abs(la - lb):
-                return InverseResult(False, f'target is too close for the {name}: distance '
-                                            f'{r:.4f} m < {abs(la - lb):.4f} m')
+            return 'below', math.nan, math.nan, None
         r1, r2 = math.hypot(x, y), math.hypot(x - l0, y)
+        if r1 > l1 + l2:
+            return 'far1', math.nan, math.nan, None
+        if r1 < abs(l1 - l2):
+            return 'near1', math.nan, math.nan, None
+        if r2 > l4 + l3:
+            return 'far2', math.nan, math.nan, None
+        if r2 < abs(l4 - l3):
+            return 'near2', math.nan, math.nan, None
         beta1 = math.acos(max(-1.0, min(1.0, (l1 * l1 - l2 * l2 + r1 * r1) / (2 * l1 * r1))))
         beta2 = math.acos(max(-1.0, min(1.0, (l4 * l4 - l3 * l3 + r2 * r2) / (2 * l4 * r2))))
         g = self.geometry
         two_pi = 2.0 * math.pi
-        # The representatives (modulo 2π) at or above each joint's lower limit.
         t1 = g.theta1_min + (math.atan2(y, x) + g.elbow1 * beta1 - g.theta1_min) % two_pi
         t2 = g.theta2_min + (math.atan2(y, x - l0) + g.elbow2 * beta2 - g.theta2_min) % two_pi
         if not (t1 <= g.theta1_max and t2 <= g.theta2_max):
-            return InverseResult(False, self._limit_reason(_wrap(np.array((t1, t2)))))
+            return 'limit', t1, t2, None
         # The configured FK assembly must give the same point back (otherwise the point is only
         # reachable with the distal links crossed over the other way).
-        described = self._describe(t1, t2)
-        if described is None or math.hypot(described[0][0] - x, described[0][1] - y) > 1e-9:
-            return InverseResult(False, 'target is reachable only in the other assembly mode '
-                                        '(distal links crossed)')
-        _, passive, jac, kind, cond = described
-        return InverseResult(True, '', (t1, t2), passive, jac, kind, cond)
+        c = self.chain(t1, t2)
+        if c is None or c[_CHAIN_SIN_D] == 0.0 \
+                or math.hypot(c[_CHAIN_X] - x, c[_CHAIN_Y] - y) > 1e-9:
+            return 'assembly', t1, t2, None
+        return '', t1, t2, c
+
+    def _inverse_reason(self, code, x, y, t1, t2):
+        l0, l1, l2, l3, l4 = self._l
+        if code == 'below':
+            return f'target y = {y:.4f} m is on or below the base line; the workspace is y > 0'
+        if code in ('far1', 'near1', 'far2', 'near2'):
+            left = code.endswith('1')
+            name = 'left chain (from O)' if left else 'right chain (from C)'
+            r = math.hypot(x, y) if left else math.hypot(x - l0, y)
+            la, lb = (l1, l2) if left else (l4, l3)
+            if code.startswith('far'):
+                return (f'target is out of reach of the {name}: distance {r:.4f} m > '
+                        f'{la + lb:.4f} m')
+            return (f'target is too close for the {name}: distance {r:.4f} m < '
+                    f'{abs(la - lb):.4f} m')
+        if code == 'limit':
+            return self._limit_reason(_wrap(np.array((t1, t2))))
+        return 'target is reachable only in the other assembly mode (distal links crossed)'
+
