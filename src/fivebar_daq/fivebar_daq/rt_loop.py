@@ -915,6 +915,28 @@ class LoopProcess:
         """Return a snapshot of the loop's counters."""
         return self.seam.counters.snapshot()
 
+    @property
+    def failure(self) -> Optional[str]:
+        """
+        Return why the loop is not running when it was not asked to stop, else None.
+
+        None before `start`, while it runs, and after `stop`. Otherwise one line for the log
+        and /diagnostics: the fault or stop reason the loop recorded, or, for a process that
+        died without recording one (SIGKILL, a crash), its exit code and that the outputs
+        were not safe-stopped by the loop.
+        """
+        process = self._process
+        if process is None or self.exit is not None or process.is_alive():
+            return None
+        state = self.state
+        code = process.exitcode
+        if state in ('stopped', 'fault'):
+            return f'the loop process {state}: {self.reason}'
+        how = (f'killed by {signal.Signals(-code).name}' if code is not None and code < 0
+               else f'exited with status {code}')
+        return (f'the loop process {how} in state {state!r} without a safe stop: on the rig '
+                'the DAQ holds the last voltage written')
+
     def stop(self, timeout: float = 2.0) -> LoopExit:
         """
         Stop the loop: request, join; SIGTERM, join; SIGKILL as the last resort.

@@ -30,15 +30,17 @@ issued in program order, and the seqlocks rely on stores being seen in the order
 made and loads not passing loads: true on x86-64 (TSO), the rig PC's architecture. On a
 weakly-ordered CPU (ARM) the seqlocks would need fences that CPython does not expose.
 
-Writer cost, measured on this machine (CPython 3.11, one 16-field record): one precompiled
-``struct.Struct.pack_into`` of the body plus the sequence stores 270-300 ns; element stores
-into a ``memoryview.cast('d')`` 340 ns; element assignment into a preallocated numpy row view
-500-570 ns. So a record body goes in with ``struct.Struct.pack_into``, but every word a reader
-checks without a seqlock (sequence numbers, counters) is stored by ``memoryview.cast`` item
-assignment, one aligned 8-byte store: ``pack_into`` clears its target with ``memset`` before
-writing it, and a concurrent reader then sees a transient 0 (measured: thousands of times in
-3 million stores). Nothing is allocated per write but the Python floats and the argument
-tuple.
+Writer cost, measured on this machine (CPython 3.11, one 16-field record, best of 5 x 100000,
+``bench/bench_rt_loop.py --micro``): a precompiled ``struct.Struct.pack_into`` of the body plus
+two sequence stores 300-400 ns; element stores into a ``memoryview.cast('d')`` 340-390 ns
+unrolled (670-760 ns in a Python loop); element assignment into a preallocated numpy row view
+580-670 ns, a numpy slice assignment 530-560 ns; the whole `SampleRing.push` (call, argument
+tuple, index arithmetic, sequence stores) 560-610 ns. So a record body goes in with
+``struct.Struct.pack_into``, but every word a reader checks without a seqlock (sequence numbers,
+counters) is stored by ``memoryview.cast`` item assignment, one aligned 8-byte store:
+``pack_into`` clears its target with ``memset`` before writing it, and a concurrent reader then
+sees a transient 0 (measured: thousands of times in 3 million stores). Nothing is allocated per
+write but the Python floats and the argument tuple.
 
 Attaching from another process tree (a tool, a test): ``LoopSeam.attach(name)`` detaches the
 block from this process's ``multiprocessing`` resource tracker (Python < 3.13 registers every
@@ -162,7 +164,7 @@ class SampleRing:
                              f'{self._q[2]}, expected {capacity} / {RECORD_SIZE}')
         self._array = np.ndarray((capacity, RECORD_SIZE), dtype=np.float64,
                                  buffer=self._region, offset=self.HEADER)
-        self._body = struct.Struct('@' + 'd' * (RECORD_SIZE - 1))
+        self._pack = struct.Struct('@' + 'd' * (RECORD_SIZE - 1)).pack_into
         self._first_word = self.HEADER // 8
         self._wseq = self.written  # the writer's own copy of the sequence
         w = self._wseq
@@ -189,11 +191,10 @@ class SampleRing:
         with its sequence number; ``written`` moves last.
         """
         seq = self._wseq + 1
-        slot = (seq - 1) % self.capacity
-        word = self._first_word + slot * RECORD_SIZE
+        word = self._first_word + (seq - 1) % self.capacity * RECORD_SIZE
         d = self._d
         d[word] = _INVALID
-        self._body.pack_into(self._region, word * 8 + 8, *values)
+        self._pack(self._region, word * 8 + 8, *values)
         d[word] = float(seq)
         self._q[0] = seq
         self._wseq = seq

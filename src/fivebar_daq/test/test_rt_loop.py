@@ -442,24 +442,28 @@ def test_loop_process_heartbeat_expiry_zeroes_and_drops_enable():
         assert loop.stop().exitcode == 0
 
 
-def test_loop_process_sigterm_zeroes_and_exits_cleanly(tmp_path):
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+def test_loop_process_sigterm_zeroes_and_exits_cleanly(tmp_path, sig):
     exit_file = str(tmp_path / 'exit.json')
+    name = signal.Signals(sig).name
     with LoopProcess(_config(command_timeout=1.0, exit_file=exit_file)) as loop:
         loop.start()
         loop.start_heartbeat(0.01)
         loop.send_command(0.02, 0.01)
         records = []
         _collect(loop, records, lambda r: r.size and _near(r[-1, FIELD['tau0']], 0.02), 10.0)
-        os.kill(loop.pid, signal.SIGTERM)
+        assert loop.failure is None
+        os.kill(loop.pid, sig)
         assert testing.wait_for(lambda: not loop.alive, 10.0)
         assert loop.exitcode == 0
-        assert loop.state == 'stopped' and loop.reason == 'SIGTERM received'
+        assert loop.state == 'stopped' and loop.reason == f'{name} received'
+        assert loop.failure == f'the loop process stopped: {name} received'
         final = loop.drain().records[-1]
         assert _flags(final) & FLAGS['final'] and _applied(final) == (0.0, 0.0)
         assert not _flags(final) & FLAGS['enabled']
         with open(exit_file, encoding='utf-8') as stream:
             report = json.load(stream)
-        assert report['state'] == 'stopped' and report['reason'] == 'SIGTERM received'
+        assert report['state'] == 'stopped' and report['reason'] == f'{name} received'
         assert report['outputs_safe'] and not report['enabled']
         assert report['output_volts'] == [0.0, 0.0]
         assert loop.stop().forced == ''
@@ -491,6 +495,18 @@ def test_loop_process_start_failures():
     with LoopProcess(cfg) as loop:
         with pytest.raises(LoopStartError, match='exceeds'):
             loop.start()
+
+
+def test_loop_process_killed_is_reported():
+    with LoopProcess(_config()) as loop:
+        loop.start()
+        loop.start_heartbeat(0.01)
+        os.kill(loop.pid, signal.SIGKILL)
+        assert testing.wait_for(lambda: not loop.alive, 10.0)
+        assert loop.exitcode == -signal.SIGKILL and loop.state == 'running'
+        assert 'killed by SIGKILL' in loop.failure and 'without a safe stop' in loop.failure
+        result = loop.stop()
+        assert result.exitcode == -signal.SIGKILL and loop.failure is None
 
 
 def _gone(pid):
