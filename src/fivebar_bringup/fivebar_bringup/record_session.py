@@ -6,25 +6,42 @@ Usage (``ros2 run fivebar_bringup record_session`` or the installed executable):
     record_session [TOPIC ...] [-o PATH] [--storage mcap|sqlite3] [--depth N] [--duration S]
 
 Without topics it records the session topics (``/joint_states``, ``/fivebar/controller_state``,
-``/fivebar/target``, ``/fivebar/effort_command``). Like ``ros2 bag record`` it
+``/fivebar/target``, ``/fivebar/effort_command``). Like ``ros2 bag record TOPIC ...`` it records
+every requested topic whenever a publisher of it appears, for the whole session:
 
-* waits for each topic's publishers (graph polled every ``--polling-interval`` s) and
-  subscribes with the QoS they offer: reliable unless a publisher is best effort, transient
-  local only when every publisher is (a reliable subscriber could not match a best-effort
-  publisher); history keep-last with a deep queue (``--depth``, default 1000) so bursts are
-  not dropped; a later publisher that needs a weaker QoS makes it re-subscribe;
+* a session topic's type is known, so it is subscribed from the start (reliable/volatile
+  while no publisher is there): DDS discovery itself matches a reliable publisher, volatile
+  or transient local, without waiting for the next graph poll. A short-lived publisher
+  (``ros2 topic pub --once`` publishes as soon as one subscription - the controller's - has
+  matched and exits 0.1 s later) is recorded when the recorder had matched it before it
+  published: no subscriber can get a volatile message sent before it matched, so use
+  ``ros2 topic pub --once -w 2`` (controller and recorder) to be sure. Another topic's type
+  is learned from its first publisher;
+* the graph is polled every ``--polling-interval`` s and the subscription QoS follows the
+  publishers present: reliable unless a publisher is best effort, transient local only when
+  every publisher is (their history is fetched), back to reliable/volatile when all have
+  left; history keep-last with a deep queue (``--depth``, default 1000) so bursts are not
+  dropped. A replaced subscription goes on writing until it delivers a message the new one
+  has too (or, once the new one delivers, ``HANDOVER`` s have passed); the new one's
+  messages are held until then, so nothing is lost or reordered, and a message received
+  twice (that overlap, or a transient-local history delivered again) is written once (same
+  source timestamp and publication sequence number). Incompatible-QoS events of the
+  recorder's subscriptions are not logged (the next poll adapts the QoS);
 * stores the CDR bytes as received (``raw=True``: no deserialise/serialise round trip) with
-  the receive time (DDS ``received_timestamp``) as the bag timestamp, and the publishers'
-  offered QoS profiles in metadata.yaml (rosbag2 format version 9, MCAP by default).
+  the receive time (DDS ``received_timestamp``) as the bag timestamp, and the offered QoS
+  profiles of the publishers seen first in metadata.yaml (rosbag2 format version 9, MCAP by
+  default). A topic is added to the bag when its first publisher or message is seen.
 
 The subscription callbacks only append to a queue; a writer thread owns the bag. SIGINT,
 SIGTERM and SIGHUP stop the recording: subscriptions are destroyed, the queue is drained, the
-bag is closed (footer, index and metadata written) and one closing line gives the bag path and
-the per-topic counts (``record_session: wrote PATH (N messages: /topic n, ...)``). The bag
-is closed on every exit path, exceptions included.
+bag is closed (footer, index and metadata written), each requested topic without a message gets
+a line saying why (``record_session: /topic not recorded (no publisher seen)``) and one closing
+line gives the bag path and the per-topic counts (``record_session: wrote PATH (N messages:
+/topic n, ...)``). The bag is closed on every exit path, exceptions included.
 """
 
 import argparse
+import collections
 import datetime
 import importlib
 import queue
@@ -39,6 +56,10 @@ from fivebar_bringup import bagio
 DEFAULT_DEPTH = 1000
 #: Graph polling interval (s), as ``ros2 bag record --polling-interval`` (100 ms).
 POLL_INTERVAL = 0.1
+#: Longest handover (s) from a replaced subscription to one that delivers, if they never meet.
+HANDOVER = 2.0
+#: Fewest (source timestamp, sequence number) keys remembered per topic to drop duplicates.
+DEDUP_WINDOW = 1000
 
 
 def default_output():
@@ -200,6 +221,52 @@ class BagSink:
         return dict(self.writer.counts)
 
 
+class _Topic:
+    """The recording state of one requested topic."""
+
+    def __init__(self, name, msgtype, window):
+        """Start with no subscription; ``msgtype`` None until a publisher tells it."""
+        self.name = name
+        self.msgtype = msgtype
+        self.cls = None
+        self.subscription = None
+        self.qos = None
+        self.generation = 0         # of the current subscription
+        self.publishers = None      # publisher gids at the last poll (None: not polled yet)
+        self.seen = set()           # gids of every publisher seen in the session
+        self.connected = False      # the bag has the topic's connection
+        # A handover: the replaced subscriptions still write until they deliver a message the
+        # new one has (then the new one covers everything after); the new one's messages are
+        # held meanwhile, so the bag keeps each publisher's order.
+        self.retiring = []
+        self.held = []              # [(receive time, data)] of the new subscription
+        self.overlap = False        # an old and the new subscription delivered the same one
+        self.new_delivered = False
+        self.handover_until = 0.0
+        self.keys = set()           # recent (source timestamp, sequence number) received
+        self.order = collections.deque()
+        self.window = window
+
+    def duplicate(self, info):
+        """Return True if the message of ``info`` was received already; remember it if not."""
+        seq = info.get('publication_sequence_number')
+        source = info.get('source_timestamp')
+        if seq is None or not source:   # the middleware does not tell: keep everything
+            return False
+        key = (source, seq)
+        if key in self.keys:
+            return True
+        self.keys.add(key)
+        self.order.append(key)
+        if len(self.order) > self.window:
+            self.keys.discard(self.order.popleft())
+        return False
+
+
+def _ignore_event(status):
+    """Ignore an event (incompatible QoS: the next poll re-subscribes with a QoS that fits)."""
+
+
 class SessionRecorder:
     """The rclpy side: graph polling, adaptive-QoS raw subscriptions, callbacks into a sink."""
 
@@ -209,76 +276,136 @@ class SessionRecorder:
         self.sink = sink
         self.topics = list(topics)
         self.depth = int(depth)
-        self.subscriptions = {}   # topic -> (subscription, qos, msgtype)
         self.failed = {}          # topic -> reason it cannot be recorded
-        self.known_publishers = {}
+        window = max(DEDUP_WINDOW, self.depth)
+        self._state = {t: _Topic(t, bagio.SESSION_TOPICS.get(t), window) for t in self.topics}
 
-    def _topic_type(self, topic):
-        """Return the type of ``topic``: a session topic's, else the graph's (or None)."""
-        if topic in bagio.SESSION_TOPICS:
-            return bagio.SESSION_TOPICS[topic]
-        for name, types in self.node.get_topic_names_and_types():
-            if name == topic and types:
-                return types[0]
-        return None
+    @property
+    def subscriptions(self):
+        """Return ``{topic: (subscription, qos, msgtype)}`` of the current subscriptions."""
+        return {t: (s.subscription, s.qos, s.msgtype) for t, s in self._state.items()
+                if s.subscription is not None}
 
-    def poll(self):
-        """Subscribe to topics whose publishers appeared; re-subscribe if QoS must weaken."""
-        for topic in self.topics:
+    def publishers_seen(self, topic):
+        """Return how many publishers of ``topic`` were seen in the session."""
+        return len(self._state[topic].seen) if topic in self._state else 0
+
+    def poll(self, now=None):
+        """
+        Follow the publishers of every requested topic (call every polling interval).
+
+        Subscribes as soon as the type is known, re-subscribes when the QoS the publishers
+        present need changes, and ends handovers.
+        """
+        now = time.monotonic() if now is None else now
+        for topic, state in self._state.items():
             if topic in self.failed:
                 continue
+            if state.retiring and (state.overlap or (state.new_delivered
+                                                     and now >= state.handover_until)):
+                self._finish_handover(state)
             infos = self.node.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
             gids = tuple(sorted(bytes(i.endpoint_gid).hex() for i in infos))
-            if self.known_publishers.get(topic) == gids:
+            if gids == state.publishers and state.subscription is not None:
                 continue
-            self.known_publishers[topic] = gids
-            offered = [i.qos_profile for i in infos]
-            want = adapted_qos(offered, self.depth)
-            current = self.subscriptions.get(topic)
-            if current is not None:
-                _, qos, _ = current
-                if (qos.reliability, qos.durability) == (want.reliability, want.durability):
+            state.publishers = gids
+            state.seen.update(gids)
+            if state.msgtype is None:
+                if not infos:
                     continue
-                # A publisher needs a weaker QoS (or all strong ones left): re-subscribe.
-                self.node.get_logger().warning(
-                    f'{topic}: publishers changed, re-subscribing with {describe_qos(want)}')
-                self.node.destroy_subscription(current[0])
-                del self.subscriptions[topic]
-            self._subscribe(topic, want, offered)
+                state.msgtype = infos[0].topic_type
+            if state.cls is None and not self._resolve(state):
+                continue
+            offered = [i.qos_profile for i in infos]
+            if offered and not state.connected:
+                self._connect(state, offered)
+            want = adapted_qos(offered, self.depth)
+            if state.subscription is None or \
+                    (state.qos.reliability, state.qos.durability) != \
+                    (want.reliability, want.durability):
+                self._subscribe(state, want, len(infos), now)
 
-    def _subscribe(self, topic, qos, offered):
-        """Create the raw subscription of ``topic`` and its bag connection."""
-        msgtype = self._topic_type(topic)
+    def _resolve(self, state):
+        """Import the message class of ``state``; on failure record why and return False."""
         try:
-            if msgtype is None:
-                raise LookupError('type unknown')
-            cls = import_message(msgtype)
-            if msgtype not in self.sink.store.fielddefs:
-                raise LookupError(f'no definition of {msgtype} for the bag')
+            cls = import_message(state.msgtype)
+            if state.msgtype not in self.sink.store.fielddefs:
+                raise LookupError(f'no definition of {state.msgtype} for the bag')
         except (ImportError, AttributeError, LookupError, ValueError) as exc:
-            self.failed[topic] = f'cannot record {topic} ({msgtype}): {exc}'
-            self.node.get_logger().error(self.failed[topic])
-            return
-        if topic not in self.sink.received:
-            self.sink.add_topic(topic, msgtype, [qos_to_rosbags(p) for p in offered])
-        put = self.sink.put
+            self.failed[state.name] = f'cannot record {state.name} ({state.msgtype}): {exc}'
+            self.node.get_logger().error(self.failed[state.name])
+            return False
+        state.cls = cls
+        return True
 
-        def callback(data, info, topic=topic):
+    def _connect(self, state, offered):
+        """Add the bag connection of ``state`` with the publishers' offered QoS profiles."""
+        state.connected = True
+        self.sink.add_topic(state.name, state.msgtype, [qos_to_rosbags(p) for p in offered])
+
+    def _write(self, state, stamp, data):
+        """Queue one message of ``state`` for the bag (its connection first if needed)."""
+        if not state.connected:   # a message before its publisher was seen in the graph
+            self._connect(state, [i.qos_profile for i in
+                                  self.node.get_publishers_info_by_topic(state.name)])
+        self.sink.put(state.name, stamp, data)
+
+    def _subscribe(self, state, qos, publishers, now):
+        """Create the raw subscription of ``state`` with ``qos``, handing over from the old one."""
+        topic = state.name
+        if state.subscription is not None:
+            self.node.get_logger().warning(
+                f'{topic}: publishers changed, re-subscribing with {describe_qos(qos)}')
+            self._finish_handover(state)
+            state.retiring = [state.subscription]
+            state.handover_until = now + HANDOVER
+        state.generation += 1
+        generation = state.generation
+
+        def callback(data, info):
             stamp = info.get('received_timestamp') or time.time_ns()
-            put(topic, stamp, data)
+            if not state.retiring:
+                if not state.duplicate(info):
+                    self._write(state, stamp, data)
+            elif state.generation == generation:   # the new subscription of a handover
+                state.new_delivered = True
+                if state.duplicate(info):   # it has what an old one wrote: it covers the rest
+                    state.overlap = True
+                else:
+                    state.held.append((stamp, data))
+            elif state.overlap:     # the new one delivers this (not remembered: not written)
+                pass
+            elif state.duplicate(info):     # an old one reached what the new one holds
+                state.overlap = True
+            else:
+                self._write(state, stamp, data)
 
-        sub = self.node.create_subscription(cls, topic, callback, qos, raw=True)
-        self.subscriptions[topic] = (sub, qos, msgtype)
-        print(f'record_session: subscribed to {topic} ({msgtype}, {describe_qos(qos)}, '
-              f'{len(offered)} publisher{"s" if len(offered) != 1 else ""})', flush=True)
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        events = SubscriptionEventCallbacks(incompatible_qos=_ignore_event)
+        state.subscription = self.node.create_subscription(
+            state.cls, topic, callback, qos, raw=True, event_callbacks=events)
+        state.qos = qos
+        print(f'record_session: subscribed to {topic} ({state.msgtype}, {describe_qos(qos)}, '
+              f'{publishers} publisher{"s" if publishers != 1 else ""})', flush=True)
+
+    def _finish_handover(self, state):
+        """Destroy the replaced subscriptions of ``state`` and write what the new one held."""
+        for sub in state.retiring:
+            self.node.destroy_subscription(sub)
+        state.retiring = []
+        held, state.held = state.held, []
+        for stamp, data in held:
+            self._write(state, stamp, data)
+        state.overlap = False
+        state.new_delivered = False
 
     def stop(self):
-        """Destroy every subscription (no callback runs after this)."""
-        for sub, _, _ in self.subscriptions.values():
-            self.node.destroy_subscription(sub)
-        self.subscriptions.clear()
+        """Destroy every subscription (no callback runs after this); write what is held."""
+        for state in self._state.values():
+            self._finish_handover(state)
+            if state.subscription is not None:
+                self.node.destroy_subscription(state.subscription)
+                state.subscription = None
 
 
 def parse_args(argv):
@@ -338,6 +465,7 @@ def main(argv=None):
     node = None
     counts = {}
     failed = {}
+    seen = {}
     try:
         node = rclpy.create_node('record_session')
         recorder = SessionRecorder(node, sink, topics, args.depth)
@@ -361,6 +489,7 @@ def main(argv=None):
             executor.spin_once(timeout_sec=0.01)
         recorder.stop()
         failed = dict(recorder.failed)
+        seen = {t: recorder.publishers_seen(t) for t in topics}
     finally:
         counts = sink.close()
         for s, handler in previous.items():
@@ -370,9 +499,16 @@ def main(argv=None):
         if rclpy.ok():
             rclpy.shutdown()
     for topic in topics:
-        if topic not in counts:
-            why = failed.get(topic, 'no publisher seen')
-            print(f'record_session: {topic} not recorded ({why})', flush=True)
+        if counts.get(topic):
+            continue
+        if topic in failed:
+            why = failed[topic]
+        elif seen.get(topic):
+            n = seen[topic]
+            why = f'{n} publisher{"s" if n != 1 else ""} seen, no message received'
+        else:
+            why = 'no publisher seen'
+        print(f'record_session: {topic} not recorded ({why})', flush=True)
     for err in sink.errors:
         print(f'record_session: write error: {err}', file=sys.stderr, flush=True)
     total = sum(counts.values())

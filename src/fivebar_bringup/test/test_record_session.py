@@ -257,3 +257,215 @@ def test_resubscribes_when_a_best_effort_publisher_joins(ros, tmp_path):
     session = bagio.read_session(bag, required=(bagio.JOINT_STATES,))
     pos = session.joint_states.position[:, 0]
     assert np.sum(pos == 1.0) >= 49 and np.sum(pos == 2.0) >= 49
+
+
+# --------------------------------------------------------------------------- late publishers
+def joint_state_msg(node, i):
+    """Return a JointState of sample ``i`` stamped now."""
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.name = ['theta1', 'theta2']
+    msg.position = [1.5, float(i)]
+    return msg
+
+
+def target_msg(node, x, y):
+    """Return a PointStamped target at (x, y) stamped now."""
+    from geometry_msgs.msg import PointStamped
+    msg = PointStamped()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.header.frame_id = 'fivebar_base'
+    msg.point.x, msg.point.y = float(x), float(y)
+    return msg
+
+
+class JointStateStream:
+    """Publish /joint_states from ``node``'s timer (runs while the node is spun)."""
+
+    def __init__(self, node, period=0.01):
+        """Create the publisher (``ros2 topic pub``'s QoS) and the timer."""
+        from rclpy.qos import QoSProfile
+        from sensor_msgs.msg import JointState
+        self.node = node
+        self.sent = 0
+        self.pub = node.create_publisher(JointState, bagio.JOINT_STATES, QoSProfile(depth=10))
+        self.timer = node.create_timer(period, self._tick)
+
+    def _tick(self):
+        """Publish one sample."""
+        self.pub.publish(joint_state_msg(self.node, self.sent))
+        self.sent += 1
+
+    def wait_recorded(self, count=20, timeout=20.0):
+        """Spin until the recorder has matched and ``count`` samples went out since then."""
+        assert testing.spin_until(self.node, lambda: self.pub.get_subscription_count() >= 1,
+                                  timeout), 'record_session did not subscribe /joint_states'
+        start = self.sent
+        assert testing.spin_until(self.node, lambda: self.sent >= start + count, timeout)
+
+    def close(self):
+        """Destroy the timer and the publisher."""
+        self.node.destroy_timer(self.timer)
+        self.node.destroy_publisher(self.pub)
+
+
+def publish_reliably(node, pub, msgs, matched=1, timeout=20.0):
+    """
+    Publish ``msgs`` once ``pub`` has ``matched`` subscriptions; wait until all acknowledged.
+
+    Volatile messages reach only readers matched when they are sent; reliable readers that
+    have matched acknowledge them (``wait_for_all_acked``), so nothing here depends on timing.
+    """
+    from rclpy.duration import Duration
+    assert testing.spin_until(node, lambda: pub.get_subscription_count() >= matched, timeout), \
+        f'{pub.topic_name}: no subscription of the recorder matched'
+    for msg in msgs:
+        pub.publish(msg)
+    assert pub.wait_for_all_acked(Duration(seconds=timeout)), \
+        f'{pub.topic_name}: not acknowledged'
+
+
+def recorder_subscriptions(node, topic):
+    """Return the (reliability, durability) of record_session's subscriptions of ``topic``."""
+    return sorted((i.qos_profile.reliability.name, i.qos_profile.durability.name)
+                  for i in node.get_subscriptions_info_by_topic(topic)
+                  if i.node_name == 'record_session')
+
+
+def stop_and_read(proc, bag):
+    """SIGINT the recorder; return (its log, the session read back)."""
+    rc = proc.stop(signal.SIGINT, timeout=20.0)
+    log = proc.log()
+    assert not proc.killed and rc == 0, log
+    return log, bagio.read_session(bag, required=())
+
+
+def test_target_publisher_appearing_later_is_recorded(ros, tmp_path):
+    """A /fivebar/target publisher first seen while the joint states are recorded is recorded."""
+    from rclpy.qos import QoSProfile
+    from geometry_msgs.msg import PointStamped
+    bag = tmp_path / 'late'
+    stream = JointStateStream(ros)
+    pub_t = None
+    targets = [(0.04, 0.0731), (0.05, 0.08), (0.03, 0.09)]
+    try:
+        with testing.NodeProcess('record_session_late') as proc:
+            start_recorder(proc, bag)
+            stream.wait_recorded()
+            pub_t = ros.create_publisher(PointStamped, bagio.TARGET, QoSProfile(depth=10))
+            publish_reliably(ros, pub_t, [target_msg(ros, x, y) for x, y in targets])
+            stream.wait_recorded(count=5)
+            log, session = stop_and_read(proc, bag)
+    finally:
+        stream.close()
+        if pub_t is not None:
+            ros.destroy_publisher(pub_t)
+    assert session.counts.get(bagio.TARGET) == len(targets), log
+    np.testing.assert_allclose(session.target.point[:, :2], targets)
+    assert session.counts[bagio.JOINT_STATES] > 0
+    assert f'{bagio.TARGET} not recorded' not in log, log
+
+
+def test_publish_once_target_is_recorded(ros, tmp_path):
+    """
+    A ``ros2 topic pub --once`` target in a running session reaches the bag.
+
+    ``ros2 topic pub --once`` waits for one matching subscription (the controller's, which
+    is there already), publishes one message and exits: a recorder that subscribes only on
+    seeing the publisher in the graph is too late (or never sees it). Here this process's own
+    subscription stands in for the controller; the publisher lives until every reader it had
+    matched acknowledged the message, and not a moment longer.
+    """
+    from geometry_msgs.msg import PointStamped
+    from rclpy.qos import QoSProfile
+    bag = tmp_path / 'once'
+    stream = JointStateStream(ros)
+    heard = []
+    controller = ros.create_subscription(PointStamped, bagio.TARGET, heard.append, 10)
+    try:
+        with testing.NodeProcess('record_session_once') as proc:
+            start_recorder(proc, bag)
+            stream.wait_recorded()
+            # Condition only: with a recorder that subscribes on a publisher's appearance this
+            # times out, and the message below is lost.
+            testing.spin_until(ros, lambda: ros.count_subscribers(bagio.TARGET) >= 2, 20.0)
+            pub = ros.create_publisher(PointStamped, bagio.TARGET, QoSProfile(depth=10))
+            publish_reliably(ros, pub, [target_msg(ros, 0.04, 0.0731)], matched=1)
+            ros.destroy_publisher(pub)
+            assert testing.spin_until(ros, lambda: heard, 20.0)
+            stream.wait_recorded(count=5)
+            log, session = stop_and_read(proc, bag)
+    finally:
+        stream.close()
+        ros.destroy_subscription(controller)
+    assert session.counts.get(bagio.TARGET) == 1, log
+    np.testing.assert_allclose(session.target.point[0, :2], [0.04, 0.0731])
+    assert f'{bagio.TARGET} not recorded' not in log, log
+
+
+def test_publisher_comes_goes_and_comes_back_with_another_qos(ros, tmp_path):
+    """
+    Publishers that come and go, with other QoS: every message once, the QoS adapted each time.
+
+    The recorder is subscribed before any publisher exists. A reliable/volatile publisher
+    sends two targets and leaves; a latched (transient local) one sends two (the recorder
+    re-subscribes transient local); a volatile one joins (the recorder steps down to volatile),
+    sends one and leaves (back to transient local: the latched history is delivered again and
+    must not be written twice).
+    """
+    from geometry_msgs.msg import PointStamped
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    bag = tmp_path / 'comes_and_goes'
+    volatile = QoSProfile(depth=10)
+    latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    sent = [(0.01, 0.07), (0.02, 0.07), (0.03, 0.08), (0.04, 0.08), (0.05, 0.09)]
+
+    def wait_resubscribed(qos_text, before):
+        """Wait for one more 're-subscribing with <qos_text>' line than ``before``."""
+        text = f're-subscribing with {qos_text}'
+        assert testing.spin_until(ros, lambda: proc.log().count(text) > before, 20.0), \
+            proc.log()
+
+    def only(reliability, durability):
+        """Wait until the recorder has exactly one subscription, with this QoS."""
+        assert testing.spin_until(
+            ros, lambda: recorder_subscriptions(ros, bagio.TARGET) == [
+                (reliability, durability)], 20.0), \
+            f'{recorder_subscriptions(ros, bagio.TARGET)}\n{proc.log()}'
+
+    pubs = []
+    try:
+        with testing.NodeProcess('record_session_comes_goes') as proc:
+            start_recorder(proc, bag, bagio.TARGET, '--duration', '120')
+            only('RELIABLE', 'VOLATILE')   # subscribed with no publisher yet
+            first = ros.create_publisher(PointStamped, bagio.TARGET, volatile)
+            pubs.append(first)
+            publish_reliably(ros, first, [target_msg(ros, *p) for p in sent[:2]])
+            ros.destroy_publisher(pubs.pop())
+
+            before = proc.log().count('re-subscribing with reliable/transient_local')
+            latch = ros.create_publisher(PointStamped, bagio.TARGET, latched)
+            pubs.append(latch)
+            publish_reliably(ros, latch, [target_msg(ros, *p) for p in sent[2:4]])
+            wait_resubscribed('reliable/transient_local', before)
+            only('RELIABLE', 'TRANSIENT_LOCAL')
+
+            before = proc.log().count('re-subscribing with reliable/volatile')
+            joined = ros.create_publisher(PointStamped, bagio.TARGET, volatile)
+            pubs.append(joined)
+            wait_resubscribed('reliable/volatile', before)
+            publish_reliably(ros, joined, [target_msg(ros, *sent[4])])
+            before = proc.log().count('re-subscribing with reliable/transient_local')
+            ros.destroy_publisher(pubs.pop())
+
+            wait_resubscribed('reliable/transient_local', before)
+            only('RELIABLE', 'TRANSIENT_LOCAL')
+            publish_reliably(ros, latch, [])   # its history has reached the new subscription
+            log, session = stop_and_read(proc, bag)
+    finally:
+        for pub in pubs:
+            ros.destroy_publisher(pub)
+    np.testing.assert_allclose(session.target.point[:, :2], sent, err_msg=log)
+    last = log.strip().splitlines()[-1]
+    assert last.endswith(f'({len(sent)} messages: {bagio.TARGET} {len(sent)})'), log
