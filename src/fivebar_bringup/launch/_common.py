@@ -33,6 +33,7 @@ launch process installed a Python SIGTERM handler, dies at once with the nodes o
 same namespace) where that package is installed; otherwise a log line says it is not.
 """
 
+import atexit
 import math
 import os
 import signal
@@ -127,13 +128,25 @@ def given_overrides(configurations, names):
 
 
 def override_file(node_name, values):
-    """Write ``values`` as a parameter file for ``/**/**/<node_name>``; return its path."""
+    """
+    Write ``values`` as a parameter file for ``/**/**/<node_name>``; return its path.
+
+    The file is removed when the launch process exits (the node has read it at its start).
+    """
     import yaml
     fd, path = tempfile.mkstemp(prefix=f'fivebar_launch_{node_name}_', suffix='.yaml')
     with os.fdopen(fd, 'w', encoding='utf-8') as stream:
         yaml.safe_dump({f'/**/**/{node_name}': {'ros__parameters': dict(values)}}, stream,
                        default_flow_style=False)
+    atexit.register(_remove, path)
     return path
+
+
+def _remove(path):
+    try:
+        os.remove(path)
+    except OSError:
+        pass
 
 
 def flag(name, text):

@@ -29,6 +29,7 @@ test_launch_testing.py.
 
 import glob
 import importlib.util
+import math
 import os
 import re
 import signal
@@ -163,16 +164,21 @@ def _call(probe, proc, srv_type, name, request, timeout):
                 raise
 
 
-def node_parameters(probe, proc, node, names, timeout=START_TIMEOUT):
-    """Return (listed names, {name: python value}) of ``node`` once it lists ``names``."""
+def node_parameters(probe, proc, node, names, required=None, timeout=START_TIMEOUT):
+    """
+    Return (listed names, {name: python value}) of those of ``names`` that ``node`` lists.
+
+    Waits until it lists ``required`` (default: all of ``names``).
+    """
     from rclpy.parameter import parameter_value_to_python
     listed = set()
+    required = set(names if required is None else required)
 
     def lists_them():
         nonlocal listed
         listed = set(_call(probe, proc, ListParameters, f'/{node}/list_parameters',
                            ListParameters.Request(), timeout).result.names)
-        return set(names) <= listed or not proc.alive()
+        return required <= listed or not proc.alive()
     testing.wait_for(lists_them, timeout, interval=0.2)  # a lifecycle node may declare late
     request = GetParameters.Request(names=sorted(set(names) & listed))
     values = _call(probe, proc, GetParameters, f'/{node}/get_parameters', request,
@@ -218,7 +224,8 @@ def test_launched_parameters_are_declared_and_applied(session, probe, tmp_path, 
             expected.update(yaml_keys_for(path, executable))
         expected.update({k: (v if k == 'mode' else float(v)) for k, v in GIVEN.items()
                          if k in OVERRIDDEN[executable]})
-        listed, values = node_parameters(probe, proc, executable, sorted(expected))
+        listed, values = node_parameters(probe, proc, executable, sorted(expected),
+                                         required=set(expected) - rig_keys)
         missing = set(expected) - rig_keys - listed
         assert not missing, f'{executable} does not declare {missing}\n{proc.log()}'
         rig_declared |= rig_keys & listed
@@ -277,12 +284,15 @@ def _drive(probe, proc):
     pub = probe.node.create_publisher(PointStamped, '/fivebar/target', COMMAND_QOS)
     target = PointStamped()
     target.point.x, target.point.y = 0.04, 0.0731  # the thesis step: saturates at first
+    sent = [-math.inf]
 
     def moving():
         if states and abs(states[-1].target.y - 0.0731) < 1e-12 and efforts and any(
                 abs(e) > 1e-6 for e in efforts[-1].effort):
             return True
-        pub.publish(target)  # a late subscription may miss one: again until it shows
+        if time.monotonic() - sent[0] > 0.5:  # a late subscription may miss one: again
+            pub.publish(target)
+            sent[0] = time.monotonic()
         return False
     assert probe.spin_until(moving, START_TIMEOUT), proc.log()
     return efforts

@@ -577,9 +577,9 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
     1 with one log line when a parameter is unusable (at declaration, or when autostart's
     configure refuses the values); 0 after a signal, which deactivates the node (a last zero
     effort command, sent while the context is valid) and shuts it down. Signals as in
-    daq_node: rclpy's handlers off, ours only set a flag the spin loop checks. After a signal
-    they stay for the rest of the process, so a second one (``ros2 launch`` passes a
-    terminal's Ctrl+C on: SIGINT twice) cannot interrupt the way out with KeyboardInterrupt.
+    daq_node: rclpy's handlers off, ours only set a flag the spin loop checks. After a first
+    signal later ones are ignored for the rest of the process, so a second one (``ros2
+    launch`` passes a terminal's Ctrl+C on: SIGINT twice) cannot interrupt the way out.
     """
     stop = threading.Event()
     received = []
@@ -587,6 +587,11 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
     def on_signal(signum, frame):
         received.append(signum)
         stop.set()
+        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
+        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
+        # exit, while it resets a Python handler to the default, which would kill it)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -623,9 +623,14 @@ def run(backend: Backend, args=None, companions=None) -> int:
     def on_signal(signum, frame):
         received.append(signum)
         stop.set()
+        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
+        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
+        # exit, while it resets a Python handler to the default, which would kill it)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     sys.setswitchinterval(0.0001)  # the I/O thread gets the GIL back quickly
     node = None
     others = []
@@ -672,8 +677,9 @@ def run(backend: Backend, args=None, companions=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if not received:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return status
 
 

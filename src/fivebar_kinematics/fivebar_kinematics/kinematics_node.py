@@ -205,8 +205,8 @@ def main(args=None):
     0 after a signal; 1 with one log line if the parameters are unusable. Signals as in
     daq_node: rclpy's own handlers off, ours only set a flag the spin loop checks, so no
     KeyboardInterrupt ever reaches rclpy's cleanup (``ros2 launch`` passes a terminal's Ctrl+C
-    on, so a node there gets SIGINT twice). After a signal the handlers stay for the rest of
-    the process: a later SIGINT/SIGTERM cannot interrupt the way out.
+    on, so a node there gets SIGINT twice). After a first signal, later ones are ignored for
+    the rest of the process: nothing can interrupt the way out.
     """
     stop = threading.Event()
     received = []
@@ -214,6 +214,11 @@ def main(args=None):
     def on_signal(signum, frame):
         received.append(signum)
         stop.set()
+        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
+        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
+        # exit, while it resets a Python handler to the default, which would kill it)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
