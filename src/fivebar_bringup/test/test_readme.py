@@ -14,7 +14,9 @@ effect on the graph.
   node watches it. The other commands that talk to a graph run against it in README order (a
   user's order: ``param set ... mode force`` before the force command):
   ``ros2 topic pub`` (the message reaches the controller: target, joint target, force command
-  show in ``/fivebar/controller_state``; a repeating one runs until that shows, then Ctrl+C),
+  show in ``/fivebar/controller_state``; a repeating one runs until that shows, then Ctrl+C;
+  a ``--once`` one is run again, at most three times with a warning, if its one message went
+  only to the recorder: it publishes once one subscription matched),
   ``ros2 service call`` (success; the e-stop's reply names the reset service),
   ``ros2 param set`` (the value is then the node's, typed as the verb types it),
   ``param get/describe/list/dump``, ``topic echo/hz/list/info``, ``node``, ``lifecycle``,
@@ -42,6 +44,7 @@ import os
 import re
 import shlex
 import signal
+import warnings
 
 from ament_index_python.packages import get_package_share_directory
 from fivebar_bringup import bagio
@@ -344,10 +347,17 @@ def _check_topic_pub(g, command):
     w = words(command)
     repeating = not ({'--once', '-1'} & set(w) or '-t' in w or '--times' in w)
     if not repeating:
-        rc, out = g.run(command)
-        assert rc == 0, out
-        if shown is not None:
-            assert g.probe.spin_until(shown, 30.0), (command, g.states[-1], g.logs())
+        # --once publishes as soon as ONE subscription matched: with the recorder running
+        # that may be the recorder's alone, and the one message never reaches the
+        # controller (volatile). A user then runs the command again; so does the test, at
+        # most three times, with a warning.
+        for attempt in range(1, 4):
+            rc, out = g.run(command)
+            assert rc == 0, out
+            if shown is None or g.probe.spin_until(shown, 10.0):
+                break
+            warnings.warn(f'{command}: no effect after run {attempt}', RuntimeWarning)
+        assert shown is None or shown(), (command, g.states[-1], g.logs())
         return
     proc = g.start(command, 'topic_pub')
     try:
