@@ -232,9 +232,10 @@ _J00 = CHAIN_FIELDS.index('j00')
 
 class _PointInverse:
     """
-    The minimum-jerk path's inverse kinematics: ``FiveBarKinematics.inverse_angles`` (the one
-    home of the closed forms, in floats) with the Jacobian at the solution; no result object,
-    no reason text.
+    The minimum-jerk path's inverse kinematics, in floats.
+
+    ``FiveBarKinematics.inverse_angles`` (the one home of the closed forms) with the Jacobian
+    at the solution; no result object, no reason text.
     """
 
     def __init__(self, kinematics):

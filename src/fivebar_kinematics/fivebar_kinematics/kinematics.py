@@ -571,4 +571,3 @@ class FiveBarKinematics:
         if code == 'limit':
             return self._limit_reason(_wrap(np.array((t1, t2))))
         return 'target is reachable only in the other assembly mode (distal links crossed)'
-
