@@ -17,6 +17,7 @@ import math
 import time
 
 from fivebar_controller.params import HAPTIC_SPEC
+from fivebar_dynamics.plant import PlantParams
 from fivebar_parameters.spec import plain
 from fivebar_testing import harness as testing
 from fivebar_kinematics.kinematics import FiveBarKinematics
@@ -162,6 +163,17 @@ def graph():
         yield graph
 
 
+@pytest.fixture(autouse=True)
+def _no_force_left_over(request):
+    """After each test (also a failed one): no force command, no hand, for the next test."""
+    yield
+    if 'graph' in request.fixturenames:
+        probe, _ = request.getfixturevalue('graph')
+        probe.force_command(0.0, 0.0)
+        probe.hand(0.0, 0.0)
+        probe.spin(0.2)
+
+
 def settle_at(probe, point, timeout=10.0, tol=1.5e-3):
     """Hold a point in position mode (joint target from IK) until the end-effector is there."""
     theta = KIN.inverse(point)
@@ -262,6 +274,18 @@ def _switch_window(probe, start, mode, samples=25):
         [s.torque for s in states[first - 1:first + samples]])
 
 
+def _steps_per_period(states, torque, rate=200.0):
+    """
+    Return the largest torque change between received states, per DAQ period (N·m).
+
+    The controller answers the newest joint state (depth 1): on a loaded machine it skips some,
+    and the change across a gap of k periods is k periods' worth of the cross-fade.
+    """
+    stamps = np.array([s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec for s in states])
+    periods = np.maximum(1.0, np.round(np.diff(stamps) * rate))
+    return float(np.max(np.max(np.abs(np.diff(torque, axis=0)), axis=1) / periods))
+
+
 def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     probe, procs = graph
     # (Not at the 90°/90° home: 2.8 mm from the reach edge the thesis PID limit-cycles.)
@@ -278,7 +302,7 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     states, torque = _switch_window(probe, start[0], 'force')
     law = KIN.joint_torque(np.array(states[1].measured), force)
     jump = float(np.max(np.abs(law - torque[0])))  # what a switch without a fade would do
-    steps = np.max(np.abs(np.diff(torque, axis=0)))
+    steps = _steps_per_period(states, torque)
     assert jump > 0.02
     assert steps <= 0.15 * jump, (jump, steps)  # switch_time 0.1 s: 20 samples at 200 Hz
     np.testing.assert_allclose(torque[-1], KIN.joint_torque(np.array(states[-1].measured),
@@ -301,7 +325,7 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     states, torque = _switch_window(probe, start[0], 'position')
     # At zero error the PID's output is ~0: without a fade the torque would drop by |J^T F|.
     jump = float(np.max(np.abs(torque[0])))
-    steps = np.max(np.abs(np.diff(torque, axis=0)))
+    steps = _steps_per_period(states, torque)
     assert jump > 0.02
     assert steps <= 0.25 * jump, (jump, steps)  # the rest is the PID catching the device
     assert np.max(np.abs([s.torque for s in probe.states[start[0]:]])) <= TORQUE_LIMIT
@@ -393,8 +417,16 @@ def test_spring_displacement_is_resisted_with_stiffness_times_displacement(graph
     d = anchor[1] - np.mean([ee(s)[1] for s in probe.states[-200:]])
     print(f'spring: applied force vs K·d within {worst * 100:.2f} %; displacement '
           f'{d * 1e3:.1f} mm, F/K {SPRING_PUSH / k * 1e3:.1f} mm')
-    # Equilibrium with the hand: K·d = F up to the device's dry friction.
-    assert d == pytest.approx(SPRING_PUSH / k, rel=0.10), d
+    # Equilibrium with the hand: K·d = F up to the device's dry friction. The device can come
+    # to rest anywhere inside the static friction band, mapped to the end-effector
+    # (J^-T of ±static friction per joint: about ±25 mN in y here, ±6 mm of displacement),
+    # depending on how it approached (slower on a loaded machine); plus 1 mm for the encoders
+    # and the hand's own settling.
+    theta = KIN.inverse(anchor - np.array([0.0, SPRING_PUSH / k]))
+    fs = np.array(PlantParams().static_friction)
+    band = max(abs(np.linalg.solve(KIN.jacobian(theta).T, fs * np.array(signs))[1])
+               for signs in ((1, 1), (1, -1), (-1, 1), (-1, -1))) / k
+    assert abs(d - SPRING_PUSH / k) <= band + 1e-3, (d, SPRING_PUSH / k, band)
     probe.hand(0.0, 0.0)
     assert probe.set(spring__enabled=False)[0].successful
 
