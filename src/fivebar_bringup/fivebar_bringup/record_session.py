@@ -451,10 +451,17 @@ def main(argv=None):
 
     stop = threading.Event()
 
+    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
     def on_signal(signum, frame):
+        # The first signal stops the recording; later ones (ros2 launch passes a terminal's
+        # Ctrl+C on, so a launched recorder gets SIGINT twice) must not interrupt closing the
+        # bag: ignored, for the rest of the process (a Python handler would be reset to the
+        # default at interpreter exit).
+        for s in handled:
+            signal.signal(s, signal.SIG_IGN)
         stop.set()
 
-    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     previous = {s: signal.signal(s, on_signal) for s in handled}
     try:
         sink = BagSink(output, args.storage)
@@ -492,8 +499,9 @@ def main(argv=None):
         seen = {t: recorder.publishers_seen(t) for t in topics}
     finally:
         counts = sink.close()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        if not stop.is_set():  # ended by --duration or an error: the handlers go back
+            for s, handler in previous.items():
+                signal.signal(s, handler)
         if node is not None:
             node.destroy_node()
         if rclpy.ok():

@@ -326,9 +326,18 @@ class LinkageNode(Node):
 def main(args=None):
     """Run the node until SIGINT/SIGTERM (exit 0); exit 1 with one line for a bad parameter."""
     stop = threading.Event()
+    handled = (signal.SIGINT, signal.SIGTERM)
+
+    def on_signal(signum, frame):
+        # After the first signal both are ignored for the rest of the process: ros2 launch
+        # passes a terminal's Ctrl+C on (SIGINT twice), and a Python handler left in place is
+        # reset to the default at interpreter exit, where a late SIGINT would kill the node.
+        for sig in handled:
+            signal.signal(sig, signal.SIG_IGN)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in handled}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     status = 0
     try:
@@ -347,8 +356,9 @@ def main(args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if not stop.is_set():
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return status
 
 
