@@ -444,68 +444,56 @@ def main(argv=None):
     from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
+    from fivebar_parameters.ros import StopSignals
+
     argv = sys.argv if argv is None else argv
     args = parse_args(remove_ros_args(args=list(argv))[1:])
     topics = args.topics or list(bagio.SESSION_TOPICS)
     output = args.output or default_output()
 
-    stop = threading.Event()
-
-    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-    def on_signal(signum, frame):
-        # The first signal stops the recording; later ones (ros2 launch passes a terminal's
-        # Ctrl+C on, so a launched recorder gets SIGINT twice) must not interrupt closing the
-        # bag: ignored, for the rest of the process (a Python handler would be reset to the
-        # default at interpreter exit).
-        for s in handled:
-            signal.signal(s, signal.SIG_IGN)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in handled}
-    try:
-        sink = BagSink(output, args.storage)
-    except Exception as exc:
-        print(f'record_session: cannot create the bag {output}: {exc}', file=sys.stderr)
-        return 2
-    rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    counts = {}
-    failed = {}
-    seen = {}
-    try:
-        node = rclpy.create_node('record_session')
-        recorder = SessionRecorder(node, sink, topics, args.depth)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        print(f'record_session: recording to {sink.path} ({args.storage}): '
-              + ', '.join(topics), flush=True)
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        next_poll = 0.0
-        while not stop.is_set():
-            now = time.monotonic()
-            if deadline is not None and now >= deadline:
-                break
-            if now >= next_poll:
-                recorder.poll()
-                next_poll = now + args.polling_interval
-            executor.spin_once(timeout_sec=min(0.05, args.polling_interval))
-        # Take what is already in the subscriptions' queues, then stop receiving.
-        t_end = time.monotonic() + 0.2
-        while time.monotonic() < t_end:
-            executor.spin_once(timeout_sec=0.01)
-        recorder.stop()
-        failed = dict(recorder.failed)
-        seen = {t: recorder.publishers_seen(t) for t in topics}
-    finally:
-        counts = sink.close()
-        if not stop.is_set():  # ended by --duration or an error: the handlers go back
-            for s, handler in previous.items():
-                signal.signal(s, handler)
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    # SIGINT, SIGTERM and SIGHUP stop the recording; later ones are ignored, so nothing
+    # interrupts closing the bag (under ros2 launch a terminal's Ctrl+C comes twice)
+    with StopSignals((signal.SIGINT, signal.SIGTERM, signal.SIGHUP)) as stop:
+        try:
+            sink = BagSink(output, args.storage)
+        except Exception as exc:
+            print(f'record_session: cannot create the bag {output}: {exc}', file=sys.stderr)
+            return 2
+        rclpy.init(args=list(argv), signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        counts = {}
+        failed = {}
+        seen = {}
+        try:
+            node = rclpy.create_node('record_session')
+            recorder = SessionRecorder(node, sink, topics, args.depth)
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            print(f'record_session: recording to {sink.path} ({args.storage}): '
+                  + ', '.join(topics), flush=True)
+            deadline = None if args.duration is None else time.monotonic() + args.duration
+            next_poll = 0.0
+            while not stop.is_set():
+                now = time.monotonic()
+                if deadline is not None and now >= deadline:
+                    break
+                if now >= next_poll:
+                    recorder.poll()
+                    next_poll = now + args.polling_interval
+                executor.spin_once(timeout_sec=min(0.05, args.polling_interval))
+            # Take what is already in the subscriptions' queues, then stop receiving.
+            t_end = time.monotonic() + 0.2
+            while time.monotonic() < t_end:
+                executor.spin_once(timeout_sec=0.01)
+            recorder.stop()
+            failed = dict(recorder.failed)
+            seen = {t: recorder.publishers_seen(t) for t in topics}
+        finally:
+            counts = sink.close()
+            if node is not None:
+                node.destroy_node()
+            if rclpy.ok():
+                rclpy.shutdown()
     for topic in topics:
         if counts.get(topic):
             continue

@@ -69,7 +69,6 @@ the lifecycle shutdown transition.
 import array
 import collections
 import math
-import signal
 import threading
 import time
 
@@ -78,7 +77,7 @@ from fivebar_kinematics.joint_state import parse_joint_state
 from fivebar_kinematics.params import RIG_SPEC
 from fivebar_kinematics.rig import JOINT_NAMES
 from fivebar_msgs.msg import ControllerState
-from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.ros import RigConsensus, SpecParameters, StopSignals
 from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
 import rclpy
@@ -581,48 +580,33 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
     signal later ones are ignored for the rest of the process, so a second one (``ros2
     launch`` passes a terminal's Ctrl+C on: SIGINT twice) cannot interrupt the way out.
     """
-    stop = threading.Event()
-    received = []
-
-    def on_signal(signum, frame):
-        received.append(signum)
-        stop.set()
-        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
-        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
-        # exit, while it resets a Python handler to the default, which would kill it)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
         try:
-            node = PidControllerNode(node_name, default_mode)
-        except ValueError as exc:
-            get_logger(node_name).fatal(f'refusing to start, invalid parameters: '
-                                        f'{one_line(exc)}')
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        if node.parameters['autostart'] and not node.autostart():
-            return 1  # the transition logged its one-line reason
-        try:
-            while not stop.is_set() and rclpy.ok():
-                executor.spin_once(timeout_sec=0.05)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        if received:
-            node.get_logger().info(f'{signal.Signals(received[0]).name} received: shutting '
-                                   'down')
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if not received:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            try:
+                node = PidControllerNode(node_name, default_mode)
+            except ValueError as exc:
+                get_logger(node_name).fatal(f'refusing to start, invalid parameters: '
+                                            f'{one_line(exc)}')
+                return 1
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            if node.parameters['autostart'] and not node.autostart():
+                return 1  # the transition logged its one-line reason
+            try:
+                while not stop.is_set() and rclpy.ok():
+                    executor.spin_once(timeout_sec=0.05)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+            if stop.received:
+                node.get_logger().info(f'{stop.name} received: shutting '
+                                       'down')
+        finally:
+            if node is not None:
+                node.stop()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0
 
 

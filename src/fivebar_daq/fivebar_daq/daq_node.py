@@ -65,9 +65,7 @@ installs a function the I/O thread calls in every cycle between the read and the
 
 import functools
 import math
-import signal
 import sys
-import threading
 import time
 import traceback
 from typing import Callable, Optional
@@ -80,7 +78,7 @@ from fivebar_daq.params import DAQ_NODE_SPEC, FAKE_HARDWARE_SPEC
 from fivebar_kinematics import rig
 from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.params import RIG_SPEC
-from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.ros import RigConsensus, SpecParameters, StopSignals
 from fivebar_parameters.spec import ParameterError, Spec
 from geometry_msgs.msg import WrenchStamped
 import rclpy
@@ -617,69 +615,54 @@ def run(backend: Backend, args=None, companions=None) -> int:
     controller of ``haptic_loop_node``; they are spun by the same executor and destroyed after
     the hardware's safe shutdown. It raises :class:`StartupRefused` to refuse with a reason.
     """
-    stop = threading.Event()
-    received = []
-
-    def on_signal(signum, frame):
-        received.append(signum)
-        stop.set()
-        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
-        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
-        # exit, while it resets a Python handler to the default, which would kill it)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    sys.setswitchinterval(0.0001)  # the I/O thread gets the GIL back quickly
-    node = None
-    others = []
-    status = 0
-    try:
-        node = HardwareNode(backend)
-        executor = make_executor(node.parameters['events_executor'])
-        executor.add_node(node)
-        if companions is not None:
-            others = list(companions(node))
-            for other in others:
-                executor.add_node(other)
-        if node.parameters['autostart'] and not node.autostart():
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        sys.setswitchinterval(0.0001)  # the I/O thread gets the GIL back quickly
+        node = None
+        others = []
+        status = 0
+        try:
+            node = HardwareNode(backend)
+            executor = make_executor(node.parameters['events_executor'])
+            executor.add_node(node)
+            if companions is not None:
+                others = list(companions(node))
+                for other in others:
+                    executor.add_node(other)
+            if node.parameters['autostart'] and not node.autostart():
+                status = 1
+            else:
+                while not stop.is_set() and rclpy.ok():
+                    executor.spin_once(timeout_sec=0.05)
+                if stop.received:
+                    node.get_logger().info(
+                        f'{stop.name} received: shutting down')
+        except KeyboardInterrupt:
+            pass
+        except StartupRefused as exc:
             status = 1
-        else:
-            while not stop.is_set() and rclpy.ok():
-                executor.spin_once(timeout_sec=0.05)
-            if received:
-                node.get_logger().info(
-                    f'{signal.Signals(received[0]).name} received: shutting down')
-    except KeyboardInterrupt:
-        pass
-    except StartupRefused as exc:
-        status = 1
-        node.get_logger().fatal(f'refusing to start: {exc}')
-    except ParameterError as exc:  # a bad start value: the node was not created
-        status = 1
-        rclpy.logging.get_logger(backend.node_name).fatal(
-            f'refusing to start: invalid parameter: {one_line(exc, _PLAIN)}')
-    except BaseException as exc:  # noqa: B902 - any error still ends in a safe stop
-        status = 1
-        message = f'unexpected error: {one_line(exc, _PLAIN)}'
-        if node is not None:
-            node.get_logger().error(message + '\n' + traceback.format_exc())
-        else:
-            print(message, file=sys.stderr)
-            traceback.print_exc()
-    finally:
-        if node is not None:
-            node.safe_shutdown()  # stops the I/O thread (and an in-process controller) first
-            node.flush()
-        for other in others:
-            other.destroy_node()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if not received:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            node.get_logger().fatal(f'refusing to start: {exc}')
+        except ParameterError as exc:  # a bad start value: the node was not created
+            status = 1
+            rclpy.logging.get_logger(backend.node_name).fatal(
+                f'refusing to start: invalid parameter: {one_line(exc, _PLAIN)}')
+        except BaseException as exc:  # noqa: B902 - any error still ends in a safe stop
+            status = 1
+            message = f'unexpected error: {one_line(exc, _PLAIN)}'
+            if node is not None:
+                node.get_logger().error(message + '\n' + traceback.format_exc())
+            else:
+                print(message, file=sys.stderr)
+                traceback.print_exc()
+        finally:
+            if node is not None:
+                node.safe_shutdown()  # stops the I/O thread (and an in-process controller) first
+                node.flush()
+            for other in others:
+                other.destroy_node()
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 

@@ -26,9 +26,7 @@ value stops the node with one line and exit code 1. The geometry it runs with is
 ``fivebar/rig_parameters`` (RigConsensus). SIGINT and SIGTERM end it with exit code 0.
 """
 
-import signal
 import sys
-import threading
 import time
 
 from fivebar_description import markers as mk
@@ -40,7 +38,7 @@ from fivebar_kinematics.joint_state import parse_joint_state
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.params import GEOMETRY_NAMES, geometry_from
 from fivebar_msgs.msg import ControllerState
-from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.ros import RigConsensus, SpecParameters, StopSignals
 from fivebar_parameters.spec import ParameterError
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterEvent
@@ -325,40 +323,26 @@ class LinkageNode(Node):
 
 def main(args=None):
     """Run the node until SIGINT/SIGTERM (exit 0); exit 1 with one line for a bad parameter."""
-    stop = threading.Event()
-    handled = (signal.SIGINT, signal.SIGTERM)
-
-    def on_signal(signum, frame):
-        # After the first signal both are ignored for the rest of the process: ros2 launch
-        # passes a terminal's Ctrl+C on (SIGINT twice), and a Python handler left in place is
-        # reset to the default at interpreter exit, where a late SIGINT would kill the node.
-        for sig in handled:
-            signal.signal(sig, signal.SIG_IGN)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in handled}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
     status = 0
-    try:
-        node = LinkageNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except ParameterError as exc:
-        get_logger('linkage_node').fatal(f'refusing to start, invalid parameters: '
-                                         f'{one_line(exc)}')
-        status = 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if not stop.is_set():
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        try:
+            node = LinkageNode()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=0.05)
+        except ParameterError as exc:
+            get_logger('linkage_node').fatal(f'refusing to start, invalid parameters: '
+                                             f'{one_line(exc)}')
+            status = 1
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return status
 
 

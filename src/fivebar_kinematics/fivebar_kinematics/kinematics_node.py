@@ -23,9 +23,7 @@ Topics: subscribes ``/joint_states`` (``theta1``, ``theta2`` found by name, any 
 joint state's stamp. Malformed joint states are dropped with a throttled warning.
 """
 
-import signal
 import sys
-import threading
 
 from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.joint_state import parse_joint_state
@@ -33,7 +31,7 @@ from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.params import (GEOMETRY_NAMES, GEOMETRY_SPEC, geometry_from,
                                        KINEMATICS_NODE_SPEC)
 from fivebar_msgs.srv import ForwardKinematics, InverseKinematics
-from fivebar_parameters.ros import RigConsensus, SpecParameters
+from fivebar_parameters.ros import RigConsensus, SpecParameters, StopSignals
 from fivebar_parameters.spec import ParameterError
 from geometry_msgs.msg import PointStamped, TwistStamped
 import numpy as np
@@ -208,42 +206,27 @@ def main(args=None):
     on, so a node there gets SIGINT twice). After a first signal, later ones are ignored for
     the rest of the process: nothing can interrupt the way out.
     """
-    stop = threading.Event()
-    received = []
-
-    def on_signal(signum, frame):
-        received.append(signum)
-        stop.set()
-        # the process is on its way out: later SIGINT/SIGTERM (under ros2 launch a terminal's
-        # Ctrl+C comes twice) are ignored to its very end (the interpreter keeps SIG_IGN at
-        # exit, while it resets a Python handler to the default, which would kill it)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
         try:
-            node = KinematicsNode()
-        except ParameterError as exc:
-            get_logger('kinematics_node').fatal(
-                f'refusing to start, invalid parameters: {one_line(exc)}')
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-        if received:
-            node.get_logger().info(f'{signal.Signals(received[0]).name} received: shutting '
-                                   'down')
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if not received:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            try:
+                node = KinematicsNode()
+            except ParameterError as exc:
+                get_logger('kinematics_node').fatal(
+                    f'refusing to start, invalid parameters: {one_line(exc)}')
+                return 1
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=0.05)
+            if stop.received:
+                node.get_logger().info(f'{stop.name} received: shutting '
+                                       'down')
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0
 
 

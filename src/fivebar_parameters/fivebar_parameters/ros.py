@@ -16,8 +16,13 @@ values valid at runtime:
 :class:`RigConsensus` publishes the shared rig values a node runs with (latched) and reports a
 node whose values differ (``fivebar/rig_parameters``), so two nodes can never silently run
 with different geometry, amplifier gain or limits.
+
+:class:`StopSignals` is the one signal handling of every fivebar process: the first
+SIGINT/SIGTERM only sets a flag the spin loop checks (rclpy's own handlers are off, so no
+KeyboardInterrupt ever reaches rclpy's cleanup), later ones are ignored to the end.
 """
 
+import signal
 import threading
 from typing import Any, Callable, Dict, Mapping, Optional
 
@@ -232,3 +237,52 @@ class RigConsensus:
                 f'rig parameters differ from {msg.node}: {short(why, 400)}; load the same '
                 'shared rig file (fivebar_kinematics/config/rig.yaml) in every node')
         self.mismatches[msg.node] = why
+
+
+class StopSignals:
+    """
+    The signals that stop a node's spin loop, handled the same in every fivebar process.
+
+    Use as ``with StopSignals() as stop:`` around ``rclpy.init(...,
+    signal_handler_options=SignalHandlerOptions.NO)`` and the spin loop ``while not
+    stop.is_set()``. The first signal sets the flag and from then on every handled signal is
+    ignored for the rest of the process: ``ros2 launch`` passes a terminal's Ctrl+C on (a
+    launched node gets SIGINT twice), and a Python handler left in place would be reset to the
+    default by the interpreter at exit, where a late SIGINT kills the process (exit -2) or
+    raises KeyboardInterrupt in an atexit callback. SIG_IGN survives to the very end. On
+    leaving the block without a signal (an error, a --duration) the previous handlers return.
+    """
+
+    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)):
+        """Handle ``signals`` (default SIGINT and SIGTERM) from ``__enter__`` on."""
+        self.signals = tuple(signals)
+        self._event = threading.Event()
+        self.received = []
+        self._previous = {}
+
+    def __enter__(self) -> 'StopSignals':
+        """Install the handlers."""
+        self._previous = {sig: signal.signal(sig, self._on_signal) for sig in self.signals}
+        return self
+
+    def _on_signal(self, signum, frame) -> None:
+        self.received.append(signum)
+        self._event.set()
+        for sig in self.signals:
+            signal.signal(sig, signal.SIG_IGN)
+
+    def is_set(self) -> bool:
+        """Return True once a signal was received."""
+        return self._event.is_set()
+
+    @property
+    def name(self) -> str:
+        """Return the name of the first signal received ('' if none)."""
+        return signal.Signals(self.received[0]).name if self.received else ''
+
+    def __exit__(self, *exc_info) -> bool:
+        """Put the previous handlers back unless a signal was received (then: ignored)."""
+        if not self.received:
+            for sig, handler in self._previous.items():
+                signal.signal(sig, handler)
+        return False
