@@ -37,6 +37,8 @@ import timeit
 
 import numpy as np
 
+_LAW_ZEROS = (0.0,) * 8
+
 
 class SpringLaw:
     """
@@ -97,7 +99,7 @@ class _FloorCore:
             self.late_cycles += 1
             self.counters.set('late_cycles', self.late_cycles)
         self.cycles += 1
-        self.push(0.0, 0.0, t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, late, 0.0, 0.0)
+        self.push(0.0, 0.0, t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, late, *_LAW_ZEROS)
         self.counters.set('cycles', self.cycles)
         return True
 

@@ -72,8 +72,36 @@ def _signs(values) -> None:
         raise ValueError(f'each sign must be +1 or -1, got {list(values)}')
 
 
+#: Wait strategies of the real-time loop process.
+WAIT_STRATEGIES = ('sleep_spin', 'busy')
+
+#: The real-time loop process (fivebar_daq.rt_loop), beyond the rate, timeout and priority.
+RT_LOOP_SPEC = Spec((
+    Param('heartbeat_timeout', 0.2, 'the loop process writes 0 V and drops enable when the '
+          "node's heartbeat in shared memory is older than this (node dead or hung) (read on "
+          'configure)', unit='s', min=0.005, max=2.0),
+    Param('wait_strategy', 'sleep_spin', 'how the loop waits for its next deadline: '
+          'sleep_spin (sleep until spin_us before it, then spin: the default; on a '
+          'PREEMPT_RT kernel spin_us can be small) or busy (spin all the idle time: a whole '
+          'core, SCHED_OTHER; the lowest jitter on a quiet machine, the worst under load) '
+          '(read on configure)', choices=WAIT_STRATEGIES),
+    Param('spin_us', 200.0, 'sleep_spin: spin this long before each deadline (read on '
+          'configure)', unit='us', min=0.0, max=5000.0),
+    Param('cpu', -1, 'pin the loop process to this CPU; -1: no pinning (read on configure)',
+          min=-1, max=1023),
+))
+
 #: The I/O loop, common to both nodes.
 LOOP_SPEC = Spec((
+    Param('io_process', True, 'run the I/O cycle (read, limits, watchdog, write) in a '
+          'real-time process of its own that owns the hardware and talks to the node through '
+          'shared memory (fivebar_daq.rt_loop); false: an I/O thread in the node process '
+          '(shares the GIL with the executor: for tests with an in-process backend)',
+          read_only=True),
+    _read_on_configure(Param('publish_rate_hz', 0.0, 'rate of /joint_states; 0: every loop '
+                             'sample (the loop rate), else every n-th sample with n = '
+                             'round(rate_hz / publish_rate_hz) (io_process only)', unit='Hz',
+                             min=0.0, max=MAX_RATE_HZ)),
     Param('autostart', True, 'walk the node to active at start-up (configure, activate); '
           'the process exits 1 if that fails', read_only=True),
     Param('events_executor', False, "spin rclpy's experimental C++ EventsExecutor instead of "
@@ -88,10 +116,10 @@ LOOP_SPEC = Spec((
                              min=0.1, max=1000.0)),
     Param('diagnostics_period', 1.0, 'period of /diagnostics (changeable at runtime)',
           unit='s', min=0.05, max=60.0),
-    _read_on_configure(Param('realtime_priority', 50, 'SCHED_FIFO priority of the I/O thread '
+    _read_on_configure(Param('realtime_priority', 50, 'SCHED_FIFO priority of the I/O loop '
                              '(as ros2_control; falls back with a warning without '
                              'CAP_SYS_NICE / rtprio); 0: normal scheduling', min=0, max=99)),
-))
+)) + RT_LOOP_SPEC
 
 _PULSES_PER_REV = Param('pulses_per_rev', rig.PULSES_PER_REV, 'encoder pulses per revolution '
                         '(X4 decoding: 4 counts per pulse)', min=1, max=10_000_000)

@@ -61,6 +61,7 @@ import json
 import math
 import multiprocessing
 import os
+import select
 import signal
 import sys
 import threading
@@ -68,34 +69,17 @@ import time
 import types
 from typing import Any, Callable, Mapping, NamedTuple, Optional, Tuple
 
-from fivebar_daq.params import LOOP_SPEC, validate_fields
+from fivebar_daq.params import LOOP_SPEC, RT_LOOP_SPEC, validate_fields, WAIT_STRATEGIES
 from fivebar_daq.shm import (COMMAND_SLOTS, CONTROL_SLOTS, FIELD, FLAGS, HEARTBEAT_SLOTS,
-                             LoopSeam, STATES)
+                             LAW_REPORT_SIZE, LoopSeam, STATES)
 from fivebar_daq.watchdog import Watchdog
 from fivebar_dynamics.sensing import filter_alpha
 from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.params import HARDWARE_SPEC
 from fivebar_parameters.spec import Param, Spec
 
-#: Wait strategies of the loop.
-WAIT_STRATEGIES = ('sleep_spin', 'busy')
-
 #: A cycle starting this fraction of a period after its deadline is a late cycle.
 LATE_FRACTION = 0.1
-
-#: Parameters of the loop process beyond LOOP_SPEC's (names as a node will declare them).
-RT_LOOP_SPEC = Spec((
-    Param('heartbeat_timeout', 0.2, 'the loop process writes 0 V and drops enable when the '
-          "node's heartbeat in shared memory is older than this (node dead or hung) (read on "
-          'configure)', unit='s', min=0.005, max=2.0),
-    Param('wait_strategy', 'sleep_spin', 'how the loop waits for its next deadline: '
-          'sleep_spin (sleep until spin_us before it, then spin) or busy (spin all the idle '
-          'time: a whole core) (read on configure)', choices=WAIT_STRATEGIES),
-    Param('spin_us', 200.0, 'sleep_spin: spin this long before each deadline (read on '
-          'configure)', unit='us', min=0.0, max=5000.0),
-    Param('cpu', -1, 'pin the loop process to this CPU; -1: no pinning (read on configure)',
-          min=-1, max=1023),
-))
 
 _FIELDS = {
     'rate_hz': LOOP_SPEC['rate_hz'],
@@ -317,6 +301,7 @@ _F_LAW_ERROR = FLAGS['law_error']
 _F_COMMANDED = FLAGS['commanded']
 _F_FINAL = FLAGS['final']
 _isfinite = math.isfinite
+_write = os.write
 
 
 class LoopCore:
@@ -342,6 +327,7 @@ class LoopCore:
         self.law = law
         self._compute = None
         self._set_params = None
+        self._report = [0.0] * LAW_REPORT_SIZE
         if law is not None:
             compute = getattr(law, 'compute', None)
             if compute is None and callable(law):
@@ -350,6 +336,15 @@ class LoopCore:
                 raise TypeError(f'law {law!r} has no compute(t, q0, q1, v0, v1)')
             self._compute = compute
             self._set_params = getattr(law, 'set_params', None)
+            report = getattr(law, 'report', None)
+            if report is not None:
+                if not isinstance(report, list) or len(report) != LAW_REPORT_SIZE:
+                    raise TypeError(f'law.report must be a list of {LAW_REPORT_SIZE} floats, '
+                                    f'got {report!r}')
+                self._report = report
+        self._set_force = getattr(hardware, 'set_external_force', None)
+        self._force = (0.0, 0.0)
+        self._notify = None
         self._clock = clock
         self._timer = time.perf_counter  # durations (cycle, law) whatever the loop clock
         self._stamp_ns = stamp_ns
@@ -410,6 +405,20 @@ class LoopCore:
         """Whether the e-stop latch holds the outputs at 0 V, enable low."""
         return self._estop
 
+    def set_notify_fd(self, fd: Optional[int]) -> None:
+        """Write one byte to ``fd`` (non-blocking) after every record: the reader's wake-up."""
+        if fd is not None:
+            os.set_blocking(fd, False)
+        self._notify = fd
+
+    def _notify_reader(self) -> None:
+        fd = self._notify
+        if fd is not None:
+            try:
+                _write(fd, b'\x01')
+            except OSError:
+                pass
+
     def request_stop(self, reason: str) -> None:
         """Ask the loop to stop at the next cycle (signal handlers call it)."""
         if self.stop_reason is None:
@@ -437,6 +446,7 @@ class LoopCore:
             self._ctl_resets = ctl[_CTL['reset']]
             self._apply_limit(ctl[_CTL['torque_limit']])
             self._drive = ctl[_CTL['drive']] > 0.5
+            force = (ctl[_CTL['force_x']], ctl[_CTL['force_y']])
             if ctl[_CTL['stop']] > 0.5:
                 self.request_stop('stop requested by the node')
         self._cmd_seq = self.seam.command.read()[0]  # only commands written from now on count
@@ -447,6 +457,8 @@ class LoopCore:
             self._update_law_params(force=True)
         hw.configure()
         self.opened = True
+        if seq:
+            self._apply_force(*force)
         hw.start()
         hw.write_torques((0.0, 0.0))
         want = self._drive and not self._estop and not self._heartbeat_expired(self._clock())
@@ -471,8 +483,9 @@ class LoopCore:
             ns = self._stamp_ns()
             self._ring_push(ns // 1_000_000_000, ns % 1_000_000_000, self._clock(),
                             self._q0, self._q1, self._v0, self._v1,
-                            float(applied[0]), float(applied[1]), flags, 0.0, 0.0, 0.0, 0.0,
-                            0.0)
+                            float(applied[0]), float(applied[1]), flags, 0.0, 0.0, 0.0,
+                            *self._report)
+            self._notify_reader()
         except Exception:  # noqa: B902 - reporting must not prevent the close
             pass
         try:
@@ -519,8 +532,16 @@ class LoopCore:
             self._barrier()
         self._drive = drive
         self._apply_limit(ctl[_CTL['torque_limit']])
+        self._apply_force(ctl[_CTL['force_x']], ctl[_CTL['force_y']])
         if ctl[_CTL['stop']] > 0.5:
             self.request_stop('stop requested by the node')
+
+    def _apply_force(self, fx: float, fy: float) -> None:
+        """Hand a changed, finite external force to a simulated backend."""
+        if (fx, fy) != self._force and _isfinite(fx) and _isfinite(fy):
+            self._force = (fx, fy)
+            if self._set_force is not None:
+                self._set_force(fx, fy)
 
     def _heartbeat_expired(self, t: float) -> bool:
         _, hb = self.seam.heartbeat.read()
@@ -675,9 +696,16 @@ class LoopCore:
         if cycle_time > self.cycle_time_max:
             self.cycle_time_max = cycle_time
             self._counters.set('cycle_time_max', cycle_time)
+        r = self._report
         self._ring_push(ns // 1_000_000_000, ns % 1_000_000_000, t, q0, q1, v0, v1,
                         float(applied[0]), float(applied[1]), flags, cycle_time, law_time,
-                        wake_late, 0.0, 0.0)
+                        wake_late, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7])
+        fd = self._notify
+        if fd is not None:
+            try:
+                _write(fd, b'\x01')
+            except OSError:  # full (the reader is behind: it drains all anyway) or gone
+                pass
         view, index = self._c_cycles
         view[index] = self.cycles
         view, index = self._c_t_last
@@ -713,9 +741,14 @@ def _write_exit_file(path: str, report: dict) -> None:
         pass
 
 
-def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = None) -> int:
+def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = None,
+              notify=None) -> int:
     """
     Run the loop process: build, cycle, always leave 0 V + enable low; return the status.
+
+    ``notify``: a writable `multiprocessing.connection.Connection` (or file descriptor) that
+    gets one byte, non-blocking, after every record pushed: the node's drain thread blocks on
+    its read end instead of polling (and sees end-of-file when this process is gone).
 
     0 after a stop (request, SIGTERM/SIGINT, parent died), 1 after a fault (text in the
     counters' ``reason``, state 'fault').
@@ -749,6 +782,8 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
         hw = resolve(config.backend)(**config.backend_kwargs)
         law = resolve(config.law)(**config.law_kwargs) if config.law else None
         core = LoopCore(config, hw, seam, law, parent_pid=parent_pid)
+        if notify is not None:
+            core.set_notify_fd(notify if isinstance(notify, int) else notify.fileno())
         holder['core'] = core
         if holder['reason']:
             core.request_stop(holder['reason'])
@@ -797,8 +832,8 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
     return 1 if fault else 0
 
 
-def _child(seam_name: str, config: LoopConfig, parent_pid: int) -> None:
-    sys.exit(loop_main(seam_name, config, parent_pid))
+def _child(seam_name: str, config: LoopConfig, parent_pid: int, notify=None) -> None:
+    sys.exit(loop_main(seam_name, config, parent_pid, notify))
 
 
 # --------------------------------------------------------------------------- parent
@@ -823,10 +858,13 @@ class LoopProcess:
     The owner pets the heartbeat (`heartbeat`, at well under ``heartbeat_timeout``: from the
     executor that also serves the node, so that a hung node is noticed; `start_heartbeat`
     runs a thread instead, which only proves the process is alive), writes commands, drains
-    the ring (``drain``) and reads the counters.
+    the ring (``drain``) and reads the counters. With ``notify`` the loop writes one byte to a
+    pipe after every record: `wait_for_samples` blocks on it (the GIL released), so a reader
+    thread publishes each sample as soon as it exists, and learns at once when the loop
+    process is gone (end of file).
     """
 
-    def __init__(self, config: LoopConfig, name: Optional[str] = None):
+    def __init__(self, config: LoopConfig, name: Optional[str] = None, notify: bool = False):
         """Create the seam and write the initial control values and heartbeat."""
         if not isinstance(config, LoopConfig):
             raise TypeError(f'config must be a LoopConfig, got {type(config).__name__}')
@@ -844,6 +882,11 @@ class LoopProcess:
         self._hb_stop = threading.Event()
         self.heartbeat()
         self.exit: Optional[LoopExit] = None
+        self._reader = self._writer = None
+        if notify:
+            self._reader, self._writer = multiprocessing.get_context('spawn').Pipe(duplex=False)
+            os.set_blocking(self._reader.fileno(), False)
+        self._eof = False
 
     # ------------------------------------------------------------------ process
     def start(self, timeout: float = 30.0) -> None:
@@ -852,7 +895,8 @@ class LoopProcess:
             raise RuntimeError('the loop process was already started')
         ctx = multiprocessing.get_context('spawn')
         self._process = ctx.Process(target=_child, name=f'fivebar_rt_loop:{self.name}',
-                                    args=(self.name, self.config, os.getpid()), daemon=True)
+                                    args=(self.name, self.config, os.getpid(), self._writer),
+                                    daemon=True)
         # spawn re-imports the parent's __main__ in the child unless it has no file or spec: a
         # node's entry-point script imports the node module (and rclpy) at its top level. The
         # child must import only the loop, so it is shown a bare __main__ while it is launched.
@@ -863,6 +907,9 @@ class LoopProcess:
         finally:
             if main is not None:
                 sys.modules['__main__'] = main
+            if self._writer is not None:  # the child has its copy: EOF once it is gone
+                self._writer.close()
+                self._writer = None
         deadline = time.monotonic() + timeout
         counters = self.seam.counters
         while True:
@@ -968,7 +1015,45 @@ class LoopProcess:
         if self._process is not None and self._process.is_alive():
             self.stop()
         self.stop_heartbeat()
+        for end in (self._reader, self._writer):
+            if end is not None:
+                end.close()
+        self._reader = self._writer = None
         self.seam.close()
+
+    def wait_for_samples(self, timeout: float) -> bool:
+        """
+        Block up to ``timeout`` s until the loop pushed a record since the last call.
+
+        Returns False on timeout and once the loop process is gone (end of file: `eof`).
+        Needs ``notify=True``; without it, sleeps ``timeout`` and returns True.
+        """
+        reader = self._reader
+        if reader is None or self._eof:
+            time.sleep(timeout)
+            return reader is None
+        fd = reader.fileno()
+        try:
+            ready, _, _ = select.select([fd], [], [], timeout)
+        except (OSError, ValueError):
+            return False
+        if not ready:
+            return False
+        try:
+            data = os.read(fd, 65536)
+        except BlockingIOError:
+            return False
+        except OSError:
+            data = b''
+        if not data:
+            self._eof = True
+            return False
+        return True
+
+    @property
+    def eof(self) -> bool:
+        """Whether the loop's end of the wake-up pipe is closed (the process is gone)."""
+        return self._eof
 
     def __enter__(self):
         """Return self."""
@@ -1034,6 +1119,12 @@ class LoopProcess:
         """Change the torque limit (N·m, > 0; the loop ignores one above its clamp)."""
         value = HARDWARE_SPEC['torque_limit'].validate(value)
         self._write_control('torque_limit', value)
+
+    def set_external_force(self, fx: float, fy: float) -> None:
+        """Set the simulated hand's force on the end effector (N; simulated backends)."""
+        self._control[_CTL['force_x']] = float(fx)
+        self._control[_CTL['force_y']] = float(fy)
+        self.seam.control.write(self._control)
 
     def set_law_params(self, values) -> None:
         """Write the law's parameters (at most law_slots floats; the law gets all slots)."""

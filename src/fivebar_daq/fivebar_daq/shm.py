@@ -8,7 +8,7 @@ writable buffer (a ``bytearray`` in unit tests):
 * :class:`SampleRing`: the loop's samples, a single-writer ring of fixed-size float64 records
   (:data:`RECORD_FIELDS`: sequence number, the CLOCK_REALTIME stamp of the encoder read as
   whole seconds + nanoseconds, the monotonic cycle start, positions, velocities, applied
-  torques, :data:`FLAGS` bits, cycle and law times, two spare slots). Readers keep their own
+  torques, :data:`FLAGS` bits, cycle and law times, the law's eight report values). Readers keep their own
   cursor and `SampleRing.drain` everything written since their last call, in batches; a reader
   the writer lapped is told how many samples it lost. No torn reads: the writer marks a record
   invalid, writes it, then writes its sequence number (a seqlock per record); the reader reads
@@ -71,8 +71,11 @@ RECORD_FIELDS = (
     'cycle_time',   # duration of the cycle's work, read to write (s)
     'law_time',     # compute time of the in-loop law (s), 0 without one
     'wake_late',    # cycle start minus its deadline (s)
-    'spare0', 'spare1',
+    'law0', 'law1', 'law2', 'law3',  # the in-loop law's ``report`` of this cycle (its meaning
+    'law4', 'law5', 'law6', 'law7',  # is the law's; 0 without a law or a report)
 )
+#: Number of law report fields of a record.
+LAW_REPORT_SIZE = 8
 #: Index of each record field.
 FIELD = {name: i for i, name in enumerate(RECORD_FIELDS)}
 RECORD_SIZE = len(RECORD_FIELDS)
@@ -469,8 +472,9 @@ class Counters:
 #: Slots of the command mailbox (node -> loop).
 COMMAND_SLOTS = ('tau0', 'tau1', 'stamp', 'valid')  # stamp: monotonic s at receipt
 #: Slots of the control mailbox (node -> loop).
-CONTROL_SLOTS = ('estop', 'reset', 'stop', 'torque_limit', 'drive', 'spare0', 'spare1',
-                 'spare2')  # estop/reset: request counters; stop, drive: 0/1
+CONTROL_SLOTS = ('estop', 'reset', 'stop', 'torque_limit', 'drive', 'force_x', 'force_y',
+                 'spare2')  # estop/reset: request counters; stop, drive: 0/1; force_x/_y: N,
+#                             the simulated hand's force on the end effector (simulated backends)
 #: Slots of the heartbeat mailbox (node -> loop).
 HEARTBEAT_SLOTS = ('count', 'time')  # time: monotonic s of the beat
 

@@ -33,10 +33,10 @@ def _consistent(records):
 # --------------------------------------------------------------------------- ring
 
 def test_record_layout():
-    assert RECORD_SIZE == len(RECORD_FIELDS) == 16
+    assert RECORD_SIZE == len(RECORD_FIELDS) == 22
     assert FIELD['seq'] == 0 and FIELD['stamp_sec'] == 1 and FIELD['stamp_nsec'] == 2
     for name in ('t', 'q0', 'q1', 'v0', 'v1', 'tau0', 'tau1', 'flags', 'cycle_time',
-                 'law_time', 'wake_late', 'spare0', 'spare1'):
+                 'law_time', 'wake_late') + tuple(f'law{i}' for i in range(8)):
         assert name in FIELD
 
 
