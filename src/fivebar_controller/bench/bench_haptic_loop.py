@@ -1,225 +1,264 @@
 #!/usr/bin/env python3
 """
-Benchmark of the in-process haptic loop (haptic_loop_node) against the process-separated one.
+Benchmark: the 1 kHz haptic loop (loop process) against the floor of the machine.
 
-For each rate (default 200 Hz and 1 kHz) it starts, in a private ROS domain:
+For every rate (default 1000 Hz; 2000 is the stretch figure), load (``quiet``; ``hogs``: two
+``python -c "while True: pass"`` started and stopped by the bench), wait strategy
+(``sleep_spin`` with ``--spin-us``, ``busy``) and node configuration:
 
-* ``inprocess``: haptic_loop_node (fake hardware + controller in the I/O thread), and
-* with ``--compare``: ``separate``: fake_hardware_node + pid_controller_node (two processes),
+* ``haptic``: haptic_loop_node (fake hardware, the control law in the loop process), given
+  joint targets 4 mm apart, alternated every 0.5 s, so that the law works;
+* ``fake``: fake_hardware_node alone, with an effort command stream at the loop rate from a
+  process of its own (``python -m fivebar_testing.benchkit stream``),
 
-gives the controller a joint target so that it works, and measures for ``--duration`` s:
+one run of ``--duration`` s (default 60) in a ROS domain of its own (LOCALHOST), with this
+process as a separate subscriber of /joint_states at the loop rate (rclpy's EventsExecutor),
+then in the same load the floor: a bare Python loop in a spawned process that only waits for
+its deadlines with ``fivebar_daq.rt_loop``'s own scheduling, waiter and deadline driver, the
+same strategy, spin and priority (``fivebar_testing.benchkit.run_floor``).
 
-* the joint_states rate and period jitter (p50/p99 of |Δstamp − T|), from the stamps received
-  by a separate subscriber (this process; a Python subscriber may itself lose messages at
-  1 kHz on 2 cores, so the DAQ's own ``rate_hz_achieved`` from /diagnostics is printed too);
-* the controller compute time per cycle in the loop (p50/p99 µs, measured inside the I/O thread,
-  /diagnostics ``controller_compute_p*_us``; in-process only);
-* the share of samples answered: in-process ``controller_answers`` / ``cycles`` (diagnostics
-  deltas); separate: effort commands received by the DAQ (``commands_accepted``) / cycles;
-* the sample → torque delay in periods: the lag j at which the effort applied in the joint
-  state of stamp k + j equals the torque the controller computed for the sample of stamp k
-  (controller_state in-process, effort_command separately); the share of matches is printed.
+Per run, from the loop (its ring, via /diagnostics; the node's percentiles cover its own
+diagnostics window, so the run's p50 is the median window and p99/max the worst window):
+achieved rate (Δcycles / Δstamp), overruns (a cycle ending past its next deadline), late
+cycles, period jitter p50/p99/max, law compute p50/p99 (haptic); from the subscriber's
+stamps (the loop's encoder-read times): rate, missing periods, jitter p50/p99/max over the
+run; the CPU share (100 % = one core) of the node process and of its loop child (``loop_pid``
+or the child process; /proc/<pid>/stat utime+stime); the scheduling obtained. Also the
+date, run length and load average before and after each run; at the end a Markdown table for
+the README with the floor beside each run and issue #10's goals checked.
 
-Run (after ``make build`` and ``source env.sh``)::
+Run (after ``make build``, in a sourced shell)::
 
-    python src/fivebar_controller/bench/bench_haptic_loop.py [--compare] [--duration 5]
+    python src/fivebar_controller/bench/bench_haptic_loop.py [--duration 60] [--rates 1000]
+        [--configs haptic fake] [--strategies sleep_spin busy] [--loads quiet hogs]
+        [--spin-us 200] [--priority 50] [--cpu -1] [--param NAME=VALUE ...] [--no-floor]
 """
 
 import argparse
-import time
+import math
+import sys
 
-from diagnostic_msgs.msg import DiagnosticArray
+from fivebar_testing import benchkit as kit
 from fivebar_testing import harness as testing
-from fivebar_kinematics.kinematics import FiveBarKinematics
-from fivebar_kinematics.rig import JOINT_NAMES
-from fivebar_msgs.msg import ControllerState
-import numpy as np
-import rclpy
-from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-from sensor_msgs.msg import JointState
 
-COMMAND_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-                         durability=QoSDurabilityPolicy.VOLATILE)
-#: A target 4 mm off a point well inside the workspace, alternated so the law keeps working.
-POINTS = (np.array([0.03, 0.15]), np.array([0.034, 0.15]))
+#: The loop's own scheduling, waiter and deadline driver, for the floor.
+RT_LOOP_CODE = {'scheduling': 'fivebar_daq.rt_loop:configure_scheduling',
+                'waiter': 'fivebar_daq.rt_loop:make_waiter',
+                'run_cycles': 'fivebar_daq.rt_loop:run_cycles'}
+#: Two points 4 mm apart well inside the workspace: the law keeps working.
+POINTS = ((0.03, 0.15), (0.034, 0.15))
+EXECUTABLES = {'haptic': ('fivebar_controller', 'haptic_loop_node'),
+               'fake': ('fivebar_daq', 'fake_hardware_node')}
 
 
-def stamp_ns(msg):
-    """Return a header stamp in ns."""
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+def parse_param(text):
+    """Parse ``NAME=VALUE`` (VALUE as YAML: numbers, booleans, lists)."""
+    import yaml
+    name, sep, value = text.partition('=')
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f'expected NAME=VALUE, got {text!r}')
+    return name, yaml.safe_load(value)
 
 
-class Recorder:
-    """Subscribers of this process: joint states, controller states, effort commands, diag."""
-
-    def __init__(self):
-        self.node = rclpy.create_node('bench_haptic_loop')
-        self.joints, self.states, self.efforts, self.diag = [], [], [], []
-        self.recording = False
-        self.node.create_subscription(JointState, '/joint_states',
-                                      self._keep(self.joints), 2000)
-        self.node.create_subscription(ControllerState, '/fivebar/controller_state',
-                                      self._keep(self.states), 2000)
-        self.node.create_subscription(JointState, '/fivebar/effort_command',
-                                      self._keep(self.efforts), 2000)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
-        self.target_pub = self.node.create_publisher(JointState, '/fivebar/target_joints',
-                                                     COMMAND_QOS)
-
-    def _keep(self, store):
-        def callback(msg):
-            if self.recording:
-                store.append((stamp_ns(msg), msg))
-        return callback
-
-    def _on_diag(self, msg):
-        for status in msg.status:
-            if 'I/O loop' in status.name:
-                self.diag.append({kv.key: kv.value for kv in status.values})
-
-    def spin(self, duration):
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.005)
-
-    def target(self, theta):
-        msg = JointState()
-        msg.name = list(JOINT_NAMES)
-        msg.position = [float(v) for v in theta]
-        self.target_pub.publish(msg)
+def node_params(config, rate, strategy, args):
+    """Return the parameters of the node of one run."""
+    params = {'rate_hz': float(rate), 'wait_strategy': strategy,
+              'spin_us': float(args.spin_us), 'realtime_priority': int(args.priority),
+              'cpu': int(args.cpu), 'diagnostics_period': 1.0}
+    if config == 'haptic':
+        params.update({'control_rate_hz': float(rate), 'passivity.delay_samples': 0})
+    params.update(dict(args.param or []))
+    return params
 
 
-def delay_periods(joints, answers, torque_of, period):
-    """
-    Return (lag in periods, share matched) of applied effort vs the answer to stamp k.
-
-    For each lag j the joint state j places after the one of stamp k (only when its stamp is
-    j periods later, ±½: a lost message would shift the count) must carry the answer to k.
-    """
-    if not joints or not answers:
-        return None, 0.0
-    stamps = [s for s, _ in joints]
-    index = {s: i for i, s in enumerate(stamps)}
-    best = (None, 0.0)
-    for lag in range(0, 4):
-        hits = tried = 0
-        for stamp, msg in answers:
-            i = index.get(stamp)
-            if i is None or i + lag >= len(joints):
-                continue
-            if abs((stamps[i + lag] - stamp) * 1e-9 - lag * period) > 0.5 * period:
-                continue
-            torque = np.clip(torque_of(msg), -0.1, 0.1)
-            if np.max(np.abs(torque)) < 1e-6:
-                continue  # zero answers match any zero output
-            tried += 1
-            hits += bool(np.allclose(joints[i + lag][1].effort, torque, rtol=1e-9,
-                                     atol=1e-15))
-        share = hits / tried if tried else 0.0
-        if share > best[1]:
-            best = (lag, share)
-    return best
-
-
-def measure(config, rate, duration, decimation=1):
-    """Run one configuration at one rate; return a dict of figures."""
-    params = {'rate_hz': rate, 'control_rate_hz': rate}
-    procs = []
-    rec = Recorder()
-    try:
-        if config == 'inprocess':
-            procs.append(testing.NodeProcess().start('fivebar_controller', 'haptic_loop_node',
-                                                     params={**params,
-                                                             'passivity.delay_samples': 0,
-                                                             'state_decimation': decimation}))
-        else:
-            procs.append(testing.NodeProcess().start('fivebar_daq', 'fake_hardware_node',
-                                                     params=params))
-            procs.append(testing.NodeProcess().start('fivebar_controller',
-                                                     'pid_controller_node', params=params))
-        kin = FiveBarKinematics()
-        thetas = [kin.inverse(p) for p in POINTS]
-        rec.recording = True
-        if not testing.spin_until(rec.node, lambda: len(rec.joints) > 50, 30):
-            raise RuntimeError('no controller_state:\n' + '\n'.join(p.log() for p in procs))
-        rec.target(thetas[0])
-        rec.spin(2.0)
-        for store in (rec.joints, rec.states, rec.efforts, rec.diag):
-            store.clear()
-        start = time.monotonic()
-        flip = 0
-        while time.monotonic() - start < duration:
-            flip += 1
-            rec.target(thetas[flip % 2])
-            rec.spin(0.5)
-        rec.spin(1.1)  # one more /diagnostics after the window
-        rec.recording = False
-    finally:
-        for proc in procs:
-            proc.close()
-        rec.node.destroy_node()
-    stamps = np.array([s for s, _ in rec.joints], dtype=float) * 1e-9
-    periods = np.diff(stamps)
-    jitter = np.abs(periods - 1.0 / rate) if periods.size else np.zeros(1)
-    first, last = (rec.diag[0], rec.diag[-1]) if len(rec.diag) >= 2 else ({}, {})
-    cycles = int(last.get('cycles', 0)) - int(first.get('cycles', 0))
-    if config == 'inprocess':
-        answered = int(last.get('controller_answers', 0)) - int(first.get('controller_answers',
-                                                                          0))
-        lag, matched = delay_periods(rec.joints, rec.states, lambda m: np.array(m.torque),
-                                     1.0 / rate)
+def run_node(config, rate, strategy, args):
+    """Run one node configuration for ``args.duration`` s; return its figures."""
+    import numpy as np
+    from fivebar_kinematics.kinematics import FiveBarKinematics
+    from fivebar_kinematics.rig import JOINT_NAMES
+    package, executable = EXECUTABLES[config]
+    extra, work, setup = [], None, None
+    if config == 'fake':
+        extra = [kit.stream_command(rate)]
     else:
-        answered = int(last.get('commands_accepted', 0)) - int(first.get('commands_accepted',
-                                                                         0))
-        lag, matched = delay_periods(rec.joints, rec.efforts, lambda m: np.array(m.effort),
-                                     1.0 / rate)
-    return {
-        'config': config, 'rate': rate,
-        'js_rate': periods.size / (stamps[-1] - stamps[0]) if periods.size else 0.0,
-        'daq_rate': float(last.get('rate_hz_achieved', 'nan')),
-        'jit50': float(np.percentile(jitter, 50)) * 1e6,
-        'jit99': float(np.percentile(jitter, 99)) * 1e6,
-        'c50': float(last.get('controller_compute_p50_us', 'nan')),
-        'c99': float(last.get('controller_compute_p99_us', 'nan')),
-        'answered': 100.0 * answered / cycles if cycles else float('nan'),
-        'lag': lag, 'matched': 100.0 * matched,
-        'overruns': int(last.get('overruns', 0)) - int(first.get('overruns', 0)),
-    }
+        thetas = [FiveBarKinematics().inverse(np.array(p)) for p in POINTS]
+        state = {'flip': 0}
+
+        def make_publisher(probe):
+            from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+            from sensor_msgs.msg import JointState
+            state['pub'] = probe.node.create_publisher(
+                JointState, '/fivebar/target_joints',
+                QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                           durability=QoSDurabilityPolicy.VOLATILE))
+            state['msg'] = JointState(name=list(JOINT_NAMES))
+
+        def publish_target(probe):
+            state['flip'] += 1
+            msg = state['msg']
+            msg.position = [float(v) for v in thetas[state['flip'] % 2]]
+            state['pub'].publish(msg)
+        work, setup = publish_target, make_publisher
+    row = kit.run_loop_node(package, executable, node_params(config, rate, strategy, args),
+                            rate, args.duration, args.warmup, extra=extra, work=work,
+                            setup=setup)
+    sub = row['sub']
+    row.update(kind=config, rate_hz=rate, strategy=strategy,
+               delivered=100.0 * sub['received'] / (sub['received'] + sub['missing'])
+               if sub['received'] else math.nan)
+    return row
 
 
-def main():
-    """Measure and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
-    parser.add_argument('--rates', type=float, nargs='+', default=[200.0, 1000.0])
-    parser.add_argument('--duration', type=float, default=5.0)
-    parser.add_argument('--state-decimation', type=int, default=1,
-                        help='in-process: controller_state every N-th cycle (default 1)')
-    parser.add_argument('--compare', action='store_true',
-                        help='also run fake_hardware_node + pid_controller_node separately')
-    options = parser.parse_args()
-    testing.setup_test_domain()
-    rclpy.init()
+def run_floor(rate, strategy, args):
+    """Run the bare deadline loop for ``args.floor_duration`` s; return its figures."""
+    before = kit.loadavg()
+    out = kit.run_floor(rate, strategy, args.spin_us, args.priority, args.cpu,
+                        args.floor_duration, warmup=args.warmup, code=RT_LOOP_CODE)
+    out.update(kind='floor', rate_hz=rate, strategy=strategy, load_before=before,
+               load_after=kit.loadavg())
+    return out
+
+
+def goals(row, floor, load):
+    """Return issue #10's goals for this run as text ('ok' or what missed)."""
+    rate, misses = row['rate_hz'], []
+    if load == 'quiet':
+        if not row['rate'] >= rate * (1 - 0.5 / 1000):
+            misses.append(f'rate < {rate * (1 - 0.5 / 1000):g}')
+        if not row['overruns'] == 0:
+            misses.append('overruns > 0')
+        if not row['jit99'] <= 50.0:
+            misses.append('p99 > 50 µs')
+        if not row['jitmax'] <= 500.0:
+            misses.append('max > 500 µs')
+    else:
+        if not row['rate'] >= rate * (1 - 1.0 / 1000):
+            misses.append(f'rate < {rate * (1 - 1.0 / 1000):g}')
+        if floor is None:
+            misses.append('no floor')
+        else:
+            if not row['overruns'] <= max(3.0, 1.5 * floor['overruns']):
+                misses.append(f'overruns > {max(3.0, 1.5 * floor["overruns"]):g}')
+            if not row['jit99'] <= 1.5 * floor['jit99']:
+                misses.append(f'p99 > {1.5 * floor["jit99"]:.1f} µs')
+    if row['kind'] == 'haptic' and not row['law99'] <= 30.0:
+        misses.append('law p99 > 30 µs')
+    return 'ok' if not misses else 'miss: ' + ', '.join(misses)
+
+
+def print_row(row, load):
+    """Print one run as it finishes."""
+    f = kit.fmt
+    if row['kind'] == 'floor':
+        print(f'  [{kit.now_text()}] floor  {row["rate_hz"]:g} Hz {row["strategy"]} {load}: '
+              f'{f(row["seconds"], ".0f")} s, {f(row["rate"], ".2f")} Hz, '
+              f'{row["overruns"]} overruns, {row["late"]} late, jitter p50/p99/max '
+              f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")} µs, '
+              f'CPU {f(row["cpu"], ".0f")} %; {row["scheduling"]}; load '
+              f'{row["load_before"]} -> {row["load_after"]}', flush=True)
+        return
+    s = row['sub']
+    print(f'  [{kit.now_text()}] {row["kind"]:6s} {row["rate_hz"]:g} Hz {row["strategy"]} '
+          f'{load}: {row["seconds"]:g} s; loop {f(row["rate"], ".2f")} Hz, '
+          f'{f(row["overruns"], ".0f")} overruns, {f(row["late"], ".0f")} late, jitter '
+          f'p50/p99/max {f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")} µs, '
+          f'law p50/p99/max {f(row["law50"])}/{f(row["law99"])}/{f(row["lawmax"])} µs; '
+          f'subscriber {s["received"]} msgs ({f(row["delivered"])} % of the periods), '
+          f'{f(s["recv_rate"], ".2f")} Hz received, {s["missing"]} missing, largest gap '
+          f'{f(s["max_gap_ms"], ".2f")} ms, jitter p50/p99/max {f(s["jit50"])}/'
+          f'{f(s["jit99"])}/{f(s["jitmax"], ".0f")} µs; CPU node {f(row["cpu_node"], ".0f")} '
+          f'% loop {f(row["cpu_loop"], ".0f")} % (pid {row["loop_pid"]}); diagnostics window '
+          f'{f(row["diag_seconds"], ".1f")} s; '
+          f'{row["scheduling"]} (wait {row["wait_strategy"]}, spin {row["spin_us"]} µs); load '
+          f'{row["load_before"]} -> {row["load_after"]}', flush=True)
+
+
+def table(results):
+    """Return the README table: each run beside its floor, with the goals."""
+    f = kit.fmt
+    header = ['node', 'Hz', 'wait', 'load', 's', 'loop Hz', 'overruns', 'jitter p50/p99/max µs',
+              'law p50/p99 µs', 'subscriber Hz / missing / p99 µs', 'CPU node/loop %',
+              'floor Hz / overruns / p99 / max µs', 'load avg', 'goal']
     rows = []
-    try:
-        for rate in options.rates:
-            for config in ['inprocess'] + (['separate'] if options.compare else []):
-                rows.append(measure(config, rate, options.duration, options.state_decimation))
-                print(f'done: {config} at {rate:g} Hz', flush=True)
-    finally:
-        rclpy.try_shutdown()
-    header = (f'{"config":<10} {"rate":>6} {"js Hz":>7} {"daq Hz":>7} {"jit p50":>8} '
-              f'{"jit p99":>8} {"ctl p50":>8} {"ctl p99":>8} {"answered":>9} {"delay":>6} '
-              f'{"match":>6} {"overrun":>7}')
+    for load, row, floor in results:
+        if row['kind'] == 'floor':
+            continue
+        s = row['sub']
+        fl = ('-' if floor is None else
+              f'{f(floor["rate"], ".2f")} / {floor["overruns"]} / {f(floor["jit99"])} / '
+              f'{f(floor["jitmax"], ".0f")}')
+        law = (f'{f(row["law50"])}/{f(row["law99"])}' if row['kind'] == 'haptic' else '-')
+        rows.append([EXECUTABLES[row['kind']][1], f'{row["rate_hz"]:g}', row['strategy'],
+                     load, f'{row["seconds"]:g}', f(row['rate'], '.2f'),
+                     f(row['overruns'], '.0f'),
+                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}', law,
+                     f'{f(s["recv_rate"], ".2f")} / {s["missing"]} / {f(s["jit99"])}',
+                     f'{f(row["cpu_node"], ".0f")}/{f(row["cpu_loop"], ".0f")}', fl,
+                     f'{row["load_before"].split("/")[0]} → {row["load_after"].split("/")[0]}',
+                     goals(row, floor, load)])
+    return kit.markdown_table(header, rows)
+
+
+def main(argv=None):
+    """Run the benchmark and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--duration', type=float, default=60.0, help='measured s per run')
+    parser.add_argument('--floor-duration', type=float, default=None,
+                        help='measured s of each floor run (default: --duration)')
+    parser.add_argument('--warmup', type=float, default=3.0, help='s ignored after a start')
+    parser.add_argument('--rates', type=float, nargs='+', default=[1000.0])
+    parser.add_argument('--configs', nargs='+', default=['haptic', 'fake'],
+                        choices=sorted(EXECUTABLES))
+    parser.add_argument('--strategies', nargs='+', default=['sleep_spin', 'busy'],
+                        choices=['sleep_spin', 'busy'])
+    parser.add_argument('--loads', nargs='+', default=['quiet', 'hogs'],
+                        choices=['quiet', 'hogs'])
+    parser.add_argument('--spin-us', type=float, default=200.0, help='sleep_spin window')
+    parser.add_argument('--priority', type=int, default=50,
+                        help='realtime_priority (SCHED_FIFO), 0: none')
+    parser.add_argument('--cpu', type=int, default=-1, help='pin the loop to this CPU')
+    parser.add_argument('--param', type=parse_param, action='append', metavar='NAME=VALUE',
+                        help='a further node parameter (repeatable), e.g. io_process=false')
+    parser.add_argument('--no-floor', action='store_true', help='skip the floor runs')
+    args = parser.parse_args(argv)
+    if args.floor_duration is None:
+        args.floor_duration = args.duration
+    domain = testing.setup_test_domain()
+    print(kit.machine_line('bench_haptic_loop'))
+    print(f'{args.duration:g} s per run, {args.floor_duration:g} s per floor run, warm-up '
+          f'{args.warmup:g} s; spin {args.spin_us:g} µs, priority {args.priority}, cpu '
+          f'{args.cpu}; configs {" ".join(args.configs)}; extra parameters '
+          f'{dict(args.param or []) or "none"}; ROS_DOMAIN_ID {domain} (LOCALHOST)', flush=True)
+    results = []
+    for rate in args.rates:
+        for load in args.loads:
+            for strategy in args.strategies:
+                with kit.hogs(load):
+                    runs = []
+                    for config in args.configs:
+                        row = run_node(config, rate, strategy, args)
+                        print_row(row, load)
+                        runs.append(row)
+                    floor = None if args.no_floor else run_floor(rate, strategy, args)
+                    if floor is not None:
+                        print_row(floor, load)
+                results += [(load, row, floor) for row in runs]
     print()
-    print(header)
-    print(f'{"":<10} {"Hz":>6} {"":>7} {"":>7} {"µs":>8} {"µs":>8} {"µs":>8} {"µs":>8} '
-          f'{"%":>9} {"T":>6} {"%":>6} {"":>7}')
-    for r in rows:
-        lag = '-' if r['lag'] is None else str(r['lag'])
-        print(f'{r["config"]:<10} {r["rate"]:>6g} {r["js_rate"]:>7.1f} {r["daq_rate"]:>7.1f} '
-              f'{r["jit50"]:>8.1f} {r["jit99"]:>8.1f} {r["c50"]:>8.1f} {r["c99"]:>8.1f} '
-              f'{r["answered"]:>9.1f} {lag:>6} {r["matched"]:>6.1f} {r["overruns"]:>7d}')
+    print(kit.machine_line('bench_haptic_loop done'))
+    seen = set()
+    for load, row, floor in results:
+        key = (row['kind'], row['strategy'], row['scheduling'])
+        if key not in seen:
+            seen.add(key)
+            print(f'  scheduling {EXECUTABLES[row["kind"]][1]} {row["strategy"]}: '
+                  f'{row["scheduling"]}' + (f'; floor: {floor["scheduling"]}' if floor
+                                            else ''))
+    print('  jitter and law from /diagnostics: p50 = median of the 1-s windows, p99/max = '
+          'worst window; subscriber figures from the /joint_states stamps over the whole run')
+    print()
+    print(table(results))
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,178 +1,184 @@
 #!/usr/bin/env python3
 """
-Benchmark: achieved /joint_states rate and period jitter of fake_hardware_node.
+Benchmark: fake_hardware_node's /joint_states stream and CPU per loop process, per rate.
 
-Starts the installed ``fake_hardware_node`` at each rate (separate runs, default 200 and
-1000 Hz), subscribes from this process (a separate process from the node), and prints per run:
-messages, achieved rate, and the period jitter |Δt − 1/rate| (p50 / p99 / max) of the receive
-times and of the header stamps (taken by the node at each encoder read), plus the node's own
-overrun count from /diagnostics and the number of loop periods missing between consecutive
-stamps (skipped by overruns, or messages lost on the way), and the node process' CPU share
-over the measured window (user + system time, 100 % = one core). With ``--commands`` the bench
-also publishes an effort command stream at the loop rate, like a controller; with
-``--events-executor`` the node spins rclpy's experimental EventsExecutor.
+For every rate (default 200 and 1000 Hz), load (``quiet``; ``hogs``: two
+``python -c "while True: pass"`` started and stopped by the bench) and wait strategy
+(``sleep_spin`` with ``--spin-us``, ``busy``) the bench runs the installed
+fake_hardware_node for ``--duration`` s (default 60) in a ROS domain of its own (LOCALHOST),
+with an effort command stream at the loop rate from a process of its own (``--no-commands``:
+none) and this process as a separate subscriber (rclpy's EventsExecutor), then, in the same
+load, the floor: a bare Python loop in a spawned process that only waits for its deadlines with
+``fivebar_daq.rt_loop``'s scheduling, waiter and deadline driver (same strategy, spin,
+priority).
 
-The figures go to the package README's benchmark table, with the date and the machine.
+Per run: the loop's own figures from /diagnostics (achieved rate Δcycles / Δstamp, overruns,
+late cycles, period jitter p50 of the median window and p99/max of the worst window), the
+subscriber's (messages, rate, missing periods, largest gap, stamp jitter p50/p99/max over the
+run: the stamps are the loop's encoder-read times), the CPU share (100 % = one core; /proc
+utime+stime) of the node process, of its loop child (/diagnostics ``loop_pid`` or its child
+process) and of the floor, the scheduling obtained, the date, run length and load average
+before and after. Ends with a Markdown table for the README.
 
-Run after building (source env.sh):  python src/fivebar_daq/bench/bench_joint_states.py
-Network: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID of its own.
+Run after building (source env.sh)::
+
+    python src/fivebar_daq/bench/bench_joint_states.py [--duration 60] [--rates 200 1000]
+        [--strategies sleep_spin busy] [--loads quiet hogs] [--spin-us 200] [--priority 50]
+        [--cpu -1] [--no-commands] [--events-executor] [--param NAME=VALUE] [--no-floor]
 """
 
 import argparse
-import os
+import math
 import sys
-import threading
-import time
 
-import numpy as np
+from fivebar_testing import benchkit as kit
+from fivebar_testing import harness as testing
 
-
-def _stats(times, period):
-    times = np.asarray(times, dtype=float)
-    if times.size < 3:
-        return None
-    dt = np.diff(times)
-    jitter = np.abs(dt - period)
-    return {'rate': dt.size / (times[-1] - times[0]),
-            'p50': float(np.percentile(jitter, 50)) * 1e3,
-            'p99': float(np.percentile(jitter, 99)) * 1e3,
-            'max': float(jitter.max()) * 1e3}
+#: The loop's own scheduling, waiter and deadline driver, for the floor.
+RT_LOOP_CODE = {'scheduling': 'fivebar_daq.rt_loop:configure_scheduling',
+                'waiter': 'fivebar_daq.rt_loop:make_waiter',
+                'run_cycles': 'fivebar_daq.rt_loop:run_cycles'}
 
 
-def _cpu_seconds(pid):
-    """Return the user + system CPU time (s) of process ``pid`` so far (Linux /proc)."""
-    with open(f'/proc/{pid}/stat') as stream:
-        fields = stream.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+def parse_param(text):
+    """Parse ``NAME=VALUE`` (VALUE as YAML: numbers, booleans, lists)."""
+    import yaml
+    name, sep, value = text.partition('=')
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f'expected NAME=VALUE, got {text!r}')
+    return name, yaml.safe_load(value)
 
 
-def run_one(rate_hz, duration, warmup, commands, testing, priority=0, events=False):
-    """Run the node at ``rate_hz``; return a dict of figures."""
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
+def run_one(rate, strategy, args):
+    """Run fake_hardware_node at ``rate`` with ``strategy``; return its figures."""
+    params = {'rate_hz': float(rate), 'wait_strategy': strategy,
+              'spin_us': float(args.spin_us), 'realtime_priority': int(args.priority),
+              'cpu': int(args.cpu), 'diagnostics_period': 1.0,
+              'events_executor': bool(args.events_executor)}
+    params.update(dict(args.param or []))
+    extra = [] if args.no_commands else [kit.stream_command(rate)]
+    row = kit.run_loop_node('fivebar_daq', 'fake_hardware_node', params, rate, args.duration,
+                            args.warmup, extra=extra)
+    row.update(kind='node', rate_hz=rate, strategy=strategy)
+    return row
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('bench_joint_states', context=context)
-    recv, stamps, diags = [], [], {}
-    recording = threading.Event()
 
-    def on_state(msg):
-        if recording.is_set():
-            recv.append(time.monotonic())
-            stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+def run_floor(rate, strategy, args):
+    """Run the bare deadline loop; return its figures."""
+    before = kit.loadavg()
+    out = kit.run_floor(rate, strategy, args.spin_us, args.priority, args.cpu,
+                        args.floor_duration, warmup=args.warmup, code=RT_LOOP_CODE)
+    out.update(kind='floor', rate_hz=rate, strategy=strategy, load_before=before,
+               load_after=kit.loadavg())
+    return out
 
-    def on_diag(msg):
-        for status in msg.status:
-            if 'fake_hardware_node' in status.name:
-                diags.update({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(JointState, '/joint_states', on_state, 1000)
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
-    pub = node.create_publisher(JointState, '/fivebar/effort_command', 10)
-    try:  # the C++ executor keeps this process from being the bottleneck at 1 kHz
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor(context=context)
-    except ImportError:
-        executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    stop = threading.Event()
+def print_row(row, load):
+    """Print one run as it finishes."""
+    f = kit.fmt
+    if row['kind'] == 'floor':
+        print(f'  [{kit.now_text()}] floor {row["rate_hz"]:g} Hz {row["strategy"]} {load}: '
+              f'{f(row["seconds"], ".0f")} s, {f(row["rate"], ".2f")} Hz, '
+              f'{row["overruns"]} overruns, {row["late"]} late, jitter p50/p99/max '
+              f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")} µs, '
+              f'CPU {f(row["cpu"], ".0f")} %; {row["scheduling"]}; load '
+              f'{row["load_before"]} -> {row["load_after"]}', flush=True)
+        return
+    s = row['sub']
+    print(f'  [{kit.now_text()}] fake_hardware_node {row["rate_hz"]:g} Hz {row["strategy"]} '
+          f'{load}: {row["seconds"]:g} s; loop {f(row["rate"], ".2f")} Hz, '
+          f'{f(row["overruns"], ".0f")} overruns, {f(row["late"], ".0f")} late, jitter '
+          f'p50/p99/max {f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")} µs '
+          f'(diagnostics window {f(row["diag_seconds"], ".1f")} s); subscriber '
+          f'{s["received"]} msgs, {f(s["recv_rate"], ".2f")} Hz received, {s["missing"]} '
+          f'missing, largest gap {f(s["max_gap_ms"], ".2f")} ms, stamp jitter p50/p99/max '
+          f'{f(s["jit50"])}/{f(s["jit99"])}/{f(s["jitmax"], ".0f")} µs; CPU node '
+          f'{f(row["cpu_node"], ".1f")} % loop {f(row["cpu_loop"], ".1f")} % (pid '
+          f'{row["loop_pid"]}); {row["scheduling"]} (wait {row["wait_strategy"]}, spin '
+          f'{row["spin_us"]} µs); load {row["load_before"]} -> {row["load_after"]}',
+          flush=True)
 
-    def command_loop():
-        msg = JointState()
-        msg.name = ['theta1', 'theta2']
-        msg.effort = [0.0, 0.0]
-        period = 1.0 / rate_hz
-        deadline = time.monotonic()
-        while not stop.is_set():
-            pub.publish(msg)
-            deadline += period
-            stop.wait(max(0.0, deadline - time.monotonic()))
 
-    result = {'rate_hz': rate_hz}
-    with testing.NodeProcess() as proc:
-        proc.start('fivebar_daq', 'fake_hardware_node',
-                   params={'rate_hz': float(rate_hz), 'diagnostics_period': 1.0,
-                           'realtime_priority': int(priority), 'events_executor': events})
-        first = []
-        node.create_subscription(JointState, '/joint_states', first.append, 10)
-        deadline = time.monotonic() + 30.0
-        while not first and time.monotonic() < deadline and proc.alive():
-            executor.spin_once(timeout_sec=0.05)
-        if not first:
-            raise RuntimeError(f'no /joint_states from the node:\n{proc.log()}')
-        sender = threading.Thread(target=command_loop, daemon=True)
-        if commands:
-            sender.start()
-        end = time.monotonic() + warmup
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
-        overruns0 = int(diags.get('overruns', 0))
-        cpu0, t0 = _cpu_seconds(proc.pid), time.monotonic()
-        recording.set()
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
-        recording.clear()
-        result['cpu'] = 100.0 * (_cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
-        end = time.monotonic() + 1.2  # one more diagnostics message
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
-        stop.set()
-        if commands:
-            sender.join(2.0)
-        result['overruns'] = int(diags.get('overruns', 0)) - overruns0
-        result['node_jitter_p99_us'] = diags.get('period_jitter_p99_us', '?')
-        proc.stop()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
-    period = 1.0 / rate_hz
-    result['messages'] = len(recv)
-    gaps = np.diff(np.asarray(stamps, dtype=float)) / period if len(stamps) > 1 else np.zeros(0)
-    result['missing'] = int(np.sum(np.maximum(np.round(gaps) - 1, 0)))
-    result['recv'] = _stats(recv, period)
-    result['stamp'] = _stats(stamps, period)
-    return result
+def table(results):
+    """Return the README table."""
+    f = kit.fmt
+    header = ['Hz', 'wait', 'load', 's', 'loop Hz', 'overruns', 'loop jitter p50/p99/max µs',
+              'subscriber msgs / missing / max gap ms', 'stamp jitter p50/p99/max µs',
+              'CPU node / loop %', 'floor Hz / overruns / p99 µs / CPU %', 'load avg']
+    rows = []
+    for load, row, floor in results:
+        s = row['sub']
+        fl = ('-' if floor is None else
+              f'{f(floor["rate"], ".2f")} / {floor["overruns"]} / {f(floor["jit99"])} / '
+              f'{f(floor["cpu"], ".0f")}')
+        rows.append([f'{row["rate_hz"]:g}', row['strategy'], load, f'{row["seconds"]:g}',
+                     f(row['rate'], '.2f'), f(row['overruns'], '.0f'),
+                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}',
+                     f'{s["received"]} / {s["missing"]} / {f(s["max_gap_ms"], ".2f")}',
+                     f'{f(s["jit50"])}/{f(s["jit99"])}/{f(s["jitmax"], ".0f")}',
+                     f'{f(row["cpu_node"], ".0f")} / {f(row["cpu_loop"], ".0f")}', fl,
+                     f'{row["load_before"].split("/")[0]} → {row["load_after"].split("/")[0]}'])
+    return kit.markdown_table(header, rows)
 
 
 def main(argv=None):
-    """Parse arguments, run the benchmark at each rate, print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
+    """Parse arguments, run the benchmark, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--rates', type=float, nargs='+', default=[200.0, 1000.0])
-    parser.add_argument('--duration', type=float, default=10.0, help='measured seconds per run')
-    parser.add_argument('--warmup', type=float, default=1.0, help='seconds ignored at start')
-    parser.add_argument('--commands', action='store_true',
-                        help='also publish an effort command stream at the loop rate')
-    parser.add_argument('--realtime-priority', type=int, default=50,
-                        help='realtime_priority parameter of the node (0: normal scheduling)')
+    parser.add_argument('--duration', type=float, default=60.0, help='measured s per run')
+    parser.add_argument('--floor-duration', type=float, default=None,
+                        help='measured s of each floor run (default: --duration)')
+    parser.add_argument('--warmup', type=float, default=3.0, help='s ignored after a start')
+    parser.add_argument('--strategies', nargs='+', default=['sleep_spin', 'busy'],
+                        choices=['sleep_spin', 'busy'])
+    parser.add_argument('--loads', nargs='+', default=['quiet', 'hogs'],
+                        choices=['quiet', 'hogs'])
+    parser.add_argument('--spin-us', type=float, default=200.0, help='sleep_spin window')
+    parser.add_argument('--priority', type=int, default=50,
+                        help='realtime_priority (SCHED_FIFO), 0: none')
+    parser.add_argument('--cpu', type=int, default=-1, help='pin the loop to this CPU')
+    parser.add_argument('--no-commands', action='store_true',
+                        help='no effort command stream')
     parser.add_argument('--events-executor', action='store_true',
                         help="events_executor: true (rclpy's experimental EventsExecutor)")
+    parser.add_argument('--param', type=parse_param, action='append', metavar='NAME=VALUE',
+                        help='a further node parameter (repeatable), e.g. io_process=false')
+    parser.add_argument('--no-floor', action='store_true', help='skip the floor runs')
     args = parser.parse_args(argv)
-
-    from fivebar_testing import harness as testing
-    domain = testing.setup_test_domain()  # LOCALHOST + a free ROS_DOMAIN_ID of our own
-    print(f'fake_hardware_node /joint_states, {args.duration:g} s per run, ROS_DOMAIN_ID '
-          f'{domain}, commands {"on" if args.commands else "off"}, realtime_priority '
-          f'{args.realtime_priority}, executor '
-          f'{"EventsExecutor" if args.events_executor else "SingleThreadedExecutor"}; '
-          f'{time.strftime("%Y-%m-%d")}, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}')
-    rows = [run_one(rate, args.duration, args.warmup, args.commands, testing,
-                    args.realtime_priority, args.events_executor) for rate in args.rates]
-    header = (f'{"target Hz":>9} {"msgs":>6} {"rate Hz":>8} | {"recv jitter p50/p99/max ms":>27} '
-              f'| {"stamp jitter p50/p99/max ms":>28} | {"overruns":>8} | {"missing":>7} | '
-              f'{"node cpu":>8}')
-    print(header)
-    print('-' * len(header))
-    for row in rows:
-        def fmt(s):
-            return 'n/a' if s is None else f'{s["p50"]:.3f} / {s["p99"]:.3f} / {s["max"]:.3f}'
-        rate = row['recv']['rate'] if row['recv'] else 0.0
-        print(f'{row["rate_hz"]:>9g} {row["messages"]:>6d} {rate:>8.2f} | '
-              f'{fmt(row["recv"]):>27} | {fmt(row["stamp"]):>28} | {row["overruns"]:>8d} | '
-              f'{row["missing"]:>7d} | {row["cpu"]:>7.0f}%')
-    return 0
+    if args.floor_duration is None:
+        args.floor_duration = args.duration
+    domain = testing.setup_test_domain()
+    print(kit.machine_line('bench_joint_states'))
+    print(f'fake_hardware_node, {args.duration:g} s per run, {args.floor_duration:g} s per '
+          f'floor run, warm-up {args.warmup:g} s; commands '
+          f'{"off" if args.no_commands else "on (a stream process at the loop rate)"}, spin '
+          f'{args.spin_us:g} µs, priority {args.priority}, cpu {args.cpu}, executor '
+          f'{"EventsExecutor" if args.events_executor else "SingleThreadedExecutor"}; extra '
+          f'parameters {dict(args.param or []) or "none"}; ROS_DOMAIN_ID {domain} (LOCALHOST)',
+          flush=True)
+    results = []
+    for rate in args.rates:
+        for load in args.loads:
+            for strategy in args.strategies:
+                with kit.hogs(load):
+                    row = run_one(rate, strategy, args)
+                    print_row(row, load)
+                    floor = None if args.no_floor else run_floor(rate, strategy, args)
+                    if floor is not None:
+                        print_row(floor, load)
+                results.append((load, row, floor))
+    print()
+    print(kit.machine_line('bench_joint_states done'))
+    for load, row, floor in results:
+        if load == results[0][0]:
+            print(f'  scheduling {row["rate_hz"]:g} Hz {row["strategy"]}: {row["scheduling"]}'
+                  + (f'; floor: {floor["scheduling"]}' if floor else ''))
+    print('  loop jitter from /diagnostics: p50 = median of the 1-s windows, p99/max = worst '
+          'window; stamp jitter from the /joint_states stamps over the whole run (pairs one '
+          'period apart)')
+    print()
+    print(table(results))
+    return 0 if all(math.isfinite(r['sub']['rate']) for _, r, _ in results) else 1
 
 
 if __name__ == '__main__':
