@@ -10,13 +10,20 @@
 # change, configure).
 /**:
   ros__parameters:
+    io_process: true  # run the I/O cycle (read, limits, watchdog, write) in a real-time process of its own that owns the hardware and talks to the node through shared memory (fivebar_daq.rt_loop); false: an I/O thread in the node process (shares the GIL with the executor: for tests with an in-process backend) (read at start only)
+    publish_rate_hz: 0.0  # rate of /joint_states; 0: every loop sample (the loop rate), else every n-th sample with n = round(rate_hz / publish_rate_hz) (io_process only) (read on configure) [Hz] range [0, 5000]
     autostart: true  # walk the node to active at start-up (configure, activate); the process exits 1 if that fails (read at start only)
     events_executor: false  # spin rclpy's experimental C++ EventsExecutor instead of the SingleThreadedExecutor (opt-in) (read at start only)
     rate_hz: 200.0  # I/O loop rate (read on configure) [Hz] range [1, 5000]
     command_timeout: 0.05  # watchdog: the output goes to 0 V when no valid effort command arrived for this long (read on configure) [s] range [0.001, 1]
     velocity_filter_cutoff_hz: 20.0  # cutoff of the first-order low-pass on the finite-difference velocity (read on configure) [Hz] range [0.1, 1000]
     diagnostics_period: 1.0  # period of /diagnostics (changeable at runtime) [s] range [0.05, 60]
-    realtime_priority: 50  # SCHED_FIFO priority of the I/O thread (as ros2_control; falls back with a warning without CAP_SYS_NICE / rtprio); 0: normal scheduling (read on configure) range [0, 99]
+    realtime_priority: 50  # SCHED_FIFO priority of the I/O loop (as ros2_control; falls back with a warning without CAP_SYS_NICE / rtprio); 0: normal scheduling (read on configure) range [0, 99]
+    heartbeat_timeout: 0.2  # the loop process writes 0 V and drops enable when the node's heartbeat in shared memory is older than this (node dead or hung) (read on configure) [s] range [0.005, 2]
+    wait_strategy: sleep_spin  # how the loop waits for its next deadline: sleep_spin (sleep until spin_us before it, then spin: the default; on a PREEMPT_RT kernel spin_us can be small) or busy (spin all the idle time: a whole core, SCHED_OTHER; the lowest jitter on a quiet machine, the worst under load) (read on configure) one of sleep_spin, busy
+    spin_us: 200.0  # sleep_spin: spin this long before each deadline (read on configure) [us] range [0, 5000]
+    cpu: -1  # pin the loop process to this CPU; -1: no pinning (read on configure) range [-1, 1023]
+    loop_report_file: ''  # the loop process writes a JSON report of how it ended (state, reason, outputs at exit, counters) to this path; empty: none (read on configure)
     pulses_per_rev: 9750  # encoder pulses per revolution (X4 decoding: 4 counts per pulse) (read on configure) range [1, 1e+07]
     initial_angle_deg: 90.0  # what the encoder counters read at start (the device is placed there by hand) (read on configure) [deg] range [-360, 360]
     seed: 0  # seeds the encoder noise and the plant torque noise: same seed, same run (read on configure) range [0, 1e+09]

@@ -71,9 +71,12 @@ import traceback
 from typing import Callable, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from fivebar_daq.command import CommandError
+from fivebar_daq.command import CommandError, parse_effort_command
 from fivebar_daq.hardware import DaqConfig, HardwareError, NidaqmxHardware
 from fivebar_daq.io_loop import IoCore, IoThread, Sample
+from fivebar_daq.loop_client import flag_set, LoopClient
+from fivebar_daq.rt_loop import LoopConfig, LoopStartError
+from fivebar_daq.shm import FIELD
 from fivebar_daq.params import DAQ_NODE_SPEC, FAKE_HARDWARE_SPEC
 from fivebar_kinematics import rig
 from fivebar_kinematics.checks import one_line
@@ -99,6 +102,13 @@ FAULT_POLL_PERIOD = 0.02
 #: Parameters the node applies at runtime; every other one is read on configure (or at start).
 RUNTIME_PARAMETERS = ('diagnostics_period', 'torque_limit')
 
+#: How long a transition waits for the loop process to confirm what the outputs do (s).
+CONFIRM_TIMEOUT = 2.0
+
+_SEC, _NSEC = FIELD['stamp_sec'], FIELD['stamp_nsec']
+_Q0, _Q1, _V0, _V1 = FIELD['q0'], FIELD['q1'], FIELD['v0'], FIELD['v1']
+_TAU0, _TAU1 = FIELD['tau0'], FIELD['tau1']
+
 
 #: Errors whose message says everything (no type name in front of it in a log line).
 _PLAIN = (HardwareError, ValueError)
@@ -117,22 +127,31 @@ class Backend:
     """
 
     def __init__(self, kind: str, node_name: str, spec: Spec,
-                 create: Callable[[dict], object], simulated: bool):
+                 create: Callable[[dict], object], simulated: bool,
+                 loop_target: Optional[Callable[[dict], tuple]] = None):
         """Describe a backend."""
         self.kind = kind
         self.node_name = node_name
         self.spec = spec
         self.create = create
         self.simulated = simulated
+        #: ``loop_target(values) -> ('package.module:factory', kwargs)``: how the loop process
+        #: builds the same backend (picklable kwargs); None: no loop process (io_process false)
+        self.loop_target = loop_target
 
 
 def _create_nidaqmx(values: dict):
     return NidaqmxHardware(DaqConfig.from_parameters(values))
 
 
+def _nidaqmx_target(values: dict) -> tuple:
+    return 'fivebar_daq.hardware:NidaqmxHardware', {'config': DaqConfig.from_parameters(values)}
+
+
 def nidaqmx_backend() -> Backend:
     """Return the backend of ``daq_node``: the thesis rig through NI-DAQmx."""
-    return Backend('nidaqmx', 'daq_node', DAQ_NODE_SPEC, _create_nidaqmx, simulated=False)
+    return Backend('nidaqmx', 'daq_node', DAQ_NODE_SPEC, _create_nidaqmx, simulated=False,
+                   loop_target=_nidaqmx_target)
 
 
 def _create_simulated(values: dict):
@@ -140,10 +159,16 @@ def _create_simulated(values: dict):
     return SimulatedHardware(SimulatedHardwareConfig.from_parameters(values))
 
 
+def _simulated_target(values: dict) -> tuple:
+    from fivebar_daq.sim_hardware import SimulatedHardwareConfig
+    return ('fivebar_daq.sim_hardware:SimulatedHardware',
+            {'config': SimulatedHardwareConfig.from_parameters(values)})
+
+
 def simulated_backend() -> Backend:
     """Return the backend of ``fake_hardware_node``: the simulated five-bar."""
     return Backend('simulated', 'fake_hardware_node', FAKE_HARDWARE_SPEC, _create_simulated,
-                   simulated=True)
+                   simulated=True, loop_target=_simulated_target)
 
 
 # --------------------------------------------------------------------------- the node
@@ -169,6 +194,12 @@ class HardwareNode(LifecycleNode):
         self._core_for_diag: Optional[IoCore] = None
         self._priority = 0
         self._controller = None
+        self._client: Optional[LoopClient] = None
+        self._client_for_diag: Optional[LoopClient] = None
+        self._law = None  # (dotted factory, kwargs, slots) of the in-loop law
+        self._law_params = None
+        self._law_listener = None
+        self._was_watchdog = False
         spec = RIG_SPEC + backend.spec
         self._configure_time = frozenset(
             p.name for p in spec if not p.read_only and p.name not in RUNTIME_PARAMETERS)
@@ -197,17 +228,31 @@ class HardwareNode(LifecycleNode):
                                               self._guard(self._on_fault_signal))
         self._diag_timer = self.create_timer(self.parameters['diagnostics_period'],
                                              self._guard(self._publish_diagnostics))
+        #: the I/O cycle runs in a process of its own (fivebar_daq.rt_loop), else a thread
+        self.io_process = bool(self.parameters['io_process'])
+        # The loop process zeroes the outputs when this heartbeat stops: it is petted from the
+        # executor, so a hung executor is noticed, not only a dead process.
+        self._hb_timer = self.create_timer(self._heartbeat_period(),
+                                           self._guard(self._beat))
         self.get_logger().info(
             f'{self.get_name()} ({backend.kind} backend) created; '
             f'autostart={self.parameters["autostart"]}')
 
     # ------------------------------------------------------------------ parameters
+    def _heartbeat_period(self) -> float:
+        return min(0.05, self.parameters['heartbeat_timeout'] / 4.0)
+
+    def _beat(self) -> None:
+        client = self._client
+        if client is not None:
+            client.heartbeat()
+
     def _rig_values(self) -> dict:
         return {name: self.parameters[name] for name in RIG_SPEC.names}
 
     def _check_change(self, changes: dict, values: dict) -> None:
         """Refuse a change of a parameter read on configure while the node is configured."""
-        if self._core is None:
+        if self._core is None and self._client is None:
             return
         fixed = sorted(name for name in changes if name in self._configure_time)
         if fixed:
@@ -221,6 +266,9 @@ class HardwareNode(LifecycleNode):
             core = self._core
             if core is not None:
                 core.torque_limit = values['torque_limit']
+            client = self._client
+            if client is not None:
+                client.set_torque_limit(values['torque_limit'])
             self.get_logger().info(f'torque limit now {values["torque_limit"]:.4g} N·m')
             self._rig.publish(self._rig_values())
 
@@ -250,6 +298,9 @@ class HardwareNode(LifecycleNode):
             core.fault(exc)
         elif self._hw is not None:
             self._hw.safe_stop()
+        client = self._client
+        if client is not None:
+            client.set_drive(False)  # 0 V, enable low from the loop's next cycle
         self._fault = message
         self._fault_pending = True
 
@@ -280,6 +331,33 @@ class HardwareNode(LifecycleNode):
         """Return the backend instance (None when unconfigured)."""
         return self._hw
 
+    def set_loop_law(self, law: Optional[str], law_kwargs: Optional[dict] = None,
+                     law_slots: int = 32, listener=None) -> None:
+        """
+        Run a control law in the loop process from the next configure (io_process only).
+
+        ``law``: ``'package.module:factory'`` built in the loop process with ``**law_kwargs``
+        (picklable); None removes it. ``listener(drained)`` is called from the drain thread
+        with every batch of loop records (`fivebar_daq.shm.Drained`).
+        """
+        if law is not None and not self.io_process:
+            raise ValueError('set_loop_law needs io_process: true (the law runs in the loop '
+                             'process)')
+        self._law = None if law is None else (law, dict(law_kwargs or {}), int(law_slots))
+        self._law_listener = listener if law is not None else None
+
+    def set_law_params(self, values) -> None:
+        """Write the in-loop law's parameters (kept for the next loop process too)."""
+        self._law_params = tuple(float(v) for v in values)
+        client = self._client
+        if client is not None:
+            client.set_law_params(self._law_params)
+
+    @property
+    def loop(self) -> Optional[LoopClient]:
+        """Return the loop process client (io_process; None when unconfigured)."""
+        return self._client
+
     def set_controller(self, fn) -> None:
         """Install (None: remove) the in-process controller, now and on every configure."""
         self._controller = fn
@@ -295,6 +373,8 @@ class HardwareNode(LifecycleNode):
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Create the backend from the parameters and configure it (one error line on failure)."""
+        if self.io_process:
+            return self._configure_process()
         hw = None
         values = self.parameters.values
         try:
@@ -324,6 +404,8 @@ class HardwareNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start the I/O, write 0 V, raise enable and start the I/O thread."""
+        if self.io_process:
+            return self._activate_process()
         try:
             self._core.activate()
             self._thread = IoThread(self._core, self._publish_sample, self._on_io_fault,
@@ -345,6 +427,130 @@ class HardwareNode(LifecycleNode):
                 '(grant CAP_SYS_NICE / an rtprio limit, or set realtime_priority: 0)')
         return TransitionCallbackReturn.SUCCESS
 
+    # ------------------------------------------------------------------ loop process
+    def _loop_config(self, values: dict) -> LoopConfig:
+        if self.backend.loop_target is None:
+            raise ValueError(f'the {self.backend.kind} backend cannot run in a loop process: '
+                             'set io_process: false')
+        target, kwargs = self.backend.loop_target(values)
+        law, law_kwargs, law_slots = self._law if self._law is not None else ('', {}, 32)
+        return LoopConfig(
+            rate_hz=values['rate_hz'], torque_limit=values['torque_limit'],
+            command_timeout=values['command_timeout'],
+            heartbeat_timeout=values['heartbeat_timeout'],
+            velocity_filter_cutoff_hz=values['velocity_filter_cutoff_hz'],
+            wait_strategy=values['wait_strategy'], spin_us=values['spin_us'],
+            realtime_priority=values['realtime_priority'], cpu=values['cpu'],
+            backend=target, backend_kwargs=kwargs, law=law, law_kwargs=law_kwargs,
+            law_slots=law_slots, estop_latched=self._estop, drive=False,
+            exit_file=values['loop_report_file'])
+
+    def _configure_process(self) -> TransitionCallbackReturn:
+        values = self.parameters.values
+        client = None
+        try:
+            config = self._loop_config(values)
+            every = 1
+            if values['publish_rate_hz'] > 0.0:
+                every = max(1, int(round(config.rate_hz / values['publish_rate_hz'])))
+            client = LoopClient(config, self._publish_row, self._on_loop_failure, every,
+                                law_params=self._law_params)
+            if self._law_listener is not None:
+                client.add_listener(self._law_listener)
+            if self.backend.simulated:
+                client.set_external_force(*self._external_force)
+            self._hb_timer.timer_period_ns = int(round(self._heartbeat_period() * 1e9))
+            self._was_watchdog = False
+            client.start()
+        except (LoopStartError, ValueError, HardwareError) as exc:
+            text = one_line(exc, _PLAIN + (LoopStartError,))
+            self.get_logger().error(f'configure failed: {text}')
+            return TransitionCallbackReturn.FAILURE
+        self._client = client
+        self._client_for_diag = client
+        self._fault = None
+        self.get_logger().info(
+            f'configured: {self.backend.kind} backend in loop process {client.loop.pid} '
+            f'({client.loop.scheduling}; {config.wait_strategy}'
+            + (f' {config.spin_us:g} us' if config.wait_strategy == 'sleep_spin' else '')
+            + f'), {config.rate_hz:g} Hz, /joint_states every {every} sample(s), torque limit '
+            f'{config.torque_limit:.4g} N·m, command timeout {config.command_timeout:g} s, '
+            f'heartbeat timeout {config.heartbeat_timeout:g} s'
+            + (f', law {config.law}' if config.law else ''))
+        if 'refused' in client.loop.scheduling:
+            self.get_logger().warning(
+                f'the loop process runs without real-time priority ({client.loop.scheduling}): '
+                'expect more jitter under load (grant CAP_SYS_NICE / an rtprio limit, or set '
+                'realtime_priority: 0)')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _activate_process(self) -> TransitionCallbackReturn:
+        client = self._client
+        client.set_drive(True)
+        if not client.wait_for(lambda row: flag_set(row, 'drive'), CONFIRM_TIMEOUT):
+            client.set_drive(False)
+            self.get_logger().error(
+                f'activate failed: the loop process did not take the drive request within '
+                f'{CONFIRM_TIMEOUT:g} s ({client.failure or "no answer"}); {OUTPUTS_SAFE}')
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info(
+            'active: enable ' + (f'LOW (e-stop latched: call '
+                                 f'{self.resolve_service_name("fivebar/reset")})'
+                                 if self._estop else 'high') + f', publishing /joint_states '
+            f'from loop process {client.loop.pid} at {client.config.rate_hz:g} Hz'
+            + (f' / {client.publish_every}' if client.publish_every > 1 else ''))
+        return TransitionCallbackReturn.SUCCESS
+
+    @staticmethod
+    def _row_safe(row) -> bool:
+        return (not flag_set(row, 'enabled') and row[_TAU0] == 0.0 and row[_TAU1] == 0.0)
+
+    def _stop_drive(self) -> bool:
+        """Drive off (0 V, enable low) and wait for a loop record that shows it."""
+        client = self._client
+        client.set_drive(False)
+        return client.wait_for(lambda row: not flag_set(row, 'drive') and self._row_safe(row),
+                               CONFIRM_TIMEOUT)
+
+    def _stop_client(self) -> bool:
+        """Stop the loop process (it safe-stops), publish its last records; True if safe."""
+        client, self._client = self._client, None
+        if client is None:
+            return True
+        failed = client.failure
+        exit_ = client.stop()
+        last = client.last
+        ok = (exit_.forced != 'SIGKILL' and exit_.state in ('stopped', 'fault')
+              and last is not None and flag_set(last, 'final') and self._row_safe(last))
+        if failed is not None:  # killed or crashed: nothing was confirmed
+            ok = False
+        return ok
+
+    def _on_loop_failure(self, text: str) -> None:
+        """Drain thread: the loop process ended by itself: report, fault, let it stop."""
+        self._fault = f'I/O loop process: {text}'
+        self.get_logger().error(f'{self._fault}; the node goes to error processing')
+        self._fault_pending = True
+
+    def _publish_row(self, row) -> None:
+        """Drain thread: publish one loop record as /joint_states."""
+        msg = JointState()
+        msg.header.stamp.sec = int(row[_SEC])
+        msg.header.stamp.nanosec = int(row[_NSEC])
+        msg.name = list(rig.JOINT_NAMES)
+        msg.position = [float(row[_Q0]), float(row[_Q1])]
+        msg.velocity = [float(row[_V0]), float(row[_V1])]
+        msg.effort = [float(row[_TAU0]), float(row[_TAU1])]
+        self._joint_pub.publish(msg)
+        tripped = flag_set(row, 'watchdog')
+        if tripped and not self._was_watchdog:
+            client = self._client
+            timeout = client.config.command_timeout if client is not None else 0.0
+            self.get_logger().warning(
+                f'watchdog: no valid effort command for {timeout:g} s, output set to 0 V; '
+                'resumes on the next valid command', throttle_duration_sec=1.0)
+        self._was_watchdog = tripped
+
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Stop the I/O thread, write 0 V and drop enable; ERROR after a fault."""
         ok = self._stop_outputs()
@@ -361,7 +567,7 @@ class HardwareNode(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Stop the outputs and close everything (from any primary state)."""
-        if self._hw is None:
+        if self._hw is None and self._client is None:
             self.get_logger().info('shut down; no hardware was open')
             return TransitionCallbackReturn.SUCCESS
         ok = self._close_hardware()
@@ -394,7 +600,7 @@ class HardwareNode(LifecycleNode):
 
     def emergency_close(self) -> bool:
         """Stop the thread and close the backend if still open (never raises)."""
-        if self._hw is None and self._thread is None:
+        if self._hw is None and self._thread is None and self._client is None:
             return True
         try:
             ok = self._close_hardware()
@@ -414,6 +620,8 @@ class HardwareNode(LifecycleNode):
 
     def _stop_outputs(self) -> bool:
         """Stop the loop, 0 V + enable low, publish the final (zero-effort) sample."""
+        if self._client is not None:
+            return self._stop_drive()
         was_running = self._stop_thread()
         if self._core is None:
             return True
@@ -426,6 +634,8 @@ class HardwareNode(LifecycleNode):
         return ok
 
     def _close_hardware(self) -> bool:
+        if self._client is not None:
+            return self._stop_client()
         ok = self._stop_outputs()
         hw, self._hw = self._hw, None
         self._core_for_diag = self._core
@@ -459,6 +669,17 @@ class HardwareNode(LifecycleNode):
 
     # ------------------------------------------------------------------ ROS callbacks
     def _on_effort_command(self, msg: JointState) -> None:
+        client = self._client
+        if client is not None:
+            try:
+                torque = parse_effort_command(msg.name, msg.effort)
+            except CommandError as exc:
+                client.reject_command()
+                self.get_logger().warning(f'effort command rejected, output set to 0: {exc}',
+                                          throttle_duration_sec=1.0)
+                return
+            client.send_command(float(torque[0]), float(torque[1]))
+            return
         core = self._core
         if core is None:
             self.get_logger().warning('effort command ignored: hardware not configured',
@@ -477,6 +698,8 @@ class HardwareNode(LifecycleNode):
                                       throttle_duration_sec=1.0)
             return
         self._external_force = (fx, fy)
+        if self._client is not None:
+            self._client.set_external_force(fx, fy)
         hw = self._hw
         if hw is not None:
             hw.set_external_force(fx, fy)
@@ -485,6 +708,11 @@ class HardwareNode(LifecycleNode):
         self._estop = True
         core = self._core
         ok = core.estop() if core is not None else True
+        client = self._client
+        if client is not None:
+            client.estop()
+            ok = client.wait_for(lambda row: flag_set(row, 'estop') and self._row_safe(row),
+                                 CONFIRM_TIMEOUT)
         response.success = ok
         reset = self.resolve_service_name('fivebar/reset')  # e.g. /rig1/fivebar/reset
         response.message = (f'e-stop latched: 0 V, enable low until {reset}' if ok else
@@ -496,8 +724,13 @@ class HardwareNode(LifecycleNode):
         was = self._estop
         self._estop = False
         core = self._core
+        client = self._client
         if core is not None:
             response.message = core.reset()
+        elif client is not None:
+            client.reset()
+            response.message = (('e-stop released' if was else 'e-stop was not latched')
+                                + '; output 0 until the next valid command')
         else:
             response.message = ('e-stop released' if was else 'e-stop was not latched') + \
                 '; hardware not configured'
@@ -519,7 +752,12 @@ class HardwareNode(LifecycleNode):
         values['rig_mismatch'] = '; '.join(f'{peer}: {why}'
                                            for peer, why in sorted(mismatches.items()))
         level, message = DiagnosticStatus.OK, 'running'
-        if core is not None:
+        client = self._client or self._client_for_diag
+        scheduling_refused = False
+        if self._core is None and client is not None:
+            values.update(self._loop_diagnostics(client))
+            scheduling_refused = 'refused' in values['scheduling']
+        elif core is not None:
             s = core.stats.summary(time.monotonic())
             values.update({
                 'rate_hz_target': f'{core.rate_hz:g}',
@@ -562,6 +800,14 @@ class HardwareNode(LifecycleNode):
             level, message = DiagnosticStatus.WARN, 'e-stop latched: outputs 0 V, enable low'
         elif core is not None and core.watchdog.tripped:
             level, message = DiagnosticStatus.WARN, 'watchdog tripped: no command, outputs 0 V'
+        elif values.get('watchdog_tripped') == 'true':
+            level, message = DiagnosticStatus.WARN, 'watchdog tripped: no command, outputs 0 V'
+        elif values.get('heartbeat_expired') == 'true':
+            level, message = DiagnosticStatus.WARN, ('loop heartbeat expired: the node did not '
+                                                     'pet the loop in time, outputs 0 V')
+        elif scheduling_refused:
+            level, message = DiagnosticStatus.WARN, (f'running without real-time priority: '
+                                                     f'{values["scheduling"]}')
         status.level = level
         status.message = message
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -569,6 +815,62 @@ class HardwareNode(LifecycleNode):
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
         self._diag_pub.publish(array)
+
+    def _loop_diagnostics(self, client: LoopClient) -> dict:
+        c = client.counters()
+        s = client.statistics()
+        cfg = client.config
+        last = client.last
+        us = 1e6
+        out = {
+            'io': 'process',
+            'loop_pid': str(client.loop.pid or ''),
+            'loop_state': str(c['state']),
+            'scheduling': str(c['scheduling']),
+            'wait_strategy': cfg.wait_strategy,
+            'spin_us': f'{cfg.spin_us:g}',
+            'cpu': str(cfg.cpu),
+            'rate_hz_target': f'{cfg.rate_hz:g}',
+            'rate_hz_achieved': f'{s.get("rate_hz", 0.0):.2f}',
+            'period_jitter_p50_us': f'{s.get("jitter_p50", 0.0) * us:.1f}',
+            'period_jitter_p99_us': f'{s.get("jitter_p99", 0.0) * us:.1f}',
+            'period_jitter_max_us': f'{s.get("jitter_max", 0.0) * us:.1f}',
+            'missing_periods_window': str(s.get('missing', 0)),
+            'stats_window_samples': str(s.get('samples', 0)),
+            'cycle_time_p99_us': f'{s.get("cycle_p99", 0.0) * us:.1f}',
+            'cycle_time_max_us': f'{float(c["cycle_time_max"]) * us:.1f}',
+            'cycles': str(c['cycles']),
+            'overruns': str(c['overruns']),
+            'late_cycles': str(c['late_cycles']),
+            'watchdog_trips': str(c['watchdog_trips']),
+            'watchdog_tripped': str(last is not None and flag_set(last, 'watchdog')).lower(),
+            'heartbeat_expiries': str(c['heartbeat_expiries']),
+            'heartbeat_expired': str(last is not None
+                                     and flag_set(last, 'heartbeat')).lower(),
+            'saturations': str(c['saturations']),
+            'commands_accepted': str(c['commands']),
+            'commands_rejected': str(c['rejected']),
+            'records_lost': str(client.lost),
+            'published': str(client.published),
+            'publish_errors': str(client.publish_errors),
+            'torque_limit_nm': f'{self.parameters["torque_limit"]:.6g}',
+            'enabled': str(last is not None and flag_set(last, 'enabled')).lower(),
+        }
+        if last is not None:
+            volts = [float(rig.torque_to_volts(float(last[i]), self.parameters['volts_per_nm'],
+                                               self.parameters['voltage_limit']))
+                     for i in (_TAU0, _TAU1)]
+            out['output_volts'] = ', '.join(f'{v:.4f}' for v in volts)
+        if cfg.law:
+            out.update({
+                'law': cfg.law,
+                'law_compute_p50_us': f'{s.get("law_p50", 0.0) * us:.1f}',
+                'law_compute_p99_us': f'{s.get("law_p99", 0.0) * us:.1f}',
+                'law_compute_max_us': f'{float(c["law_time_max"]) * us:.1f}',
+                'law_errors': str(c['law_errors']),
+                'law_last_error': str(c['law_error']),
+            })
+        return out
 
     def flush(self, timeout: float = 0.5) -> None:
         """Wait (bounded) until reliable subscribers acknowledged what was published."""

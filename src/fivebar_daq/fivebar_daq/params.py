@@ -89,6 +89,9 @@ RT_LOOP_SPEC = Spec((
           'configure)', unit='us', min=0.0, max=5000.0),
     Param('cpu', -1, 'pin the loop process to this CPU; -1: no pinning (read on configure)',
           min=-1, max=1023),
+    Param('loop_report_file', '', 'the loop process writes a JSON report of how it ended '
+          '(state, reason, outputs at exit, counters) to this path; empty: none (read on '
+          'configure)'),
 ))
 
 #: The I/O loop, common to both nodes.

@@ -76,7 +76,6 @@ from fivebar_daq.watchdog import Watchdog
 from fivebar_dynamics.sensing import filter_alpha
 from fivebar_kinematics.checks import one_line
 from fivebar_kinematics.params import HARDWARE_SPEC
-from fivebar_parameters.spec import Param, Spec
 
 #: A cycle starting this fraction of a period after its deadline is a late cycle.
 LATE_FRACTION = 0.1
@@ -833,6 +832,13 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
 
 
 def _child(seam_name: str, config: LoopConfig, parent_pid: int, notify=None) -> None:
+    # A process group of its own: a terminal's Ctrl+C (or a killpg of the node's group) goes
+    # to the node, which stops the loop in order; a node that dies is noticed by the
+    # parent check of every cycle, a hung one by the heartbeat.
+    try:
+        os.setpgid(0, 0)
+    except OSError:
+        pass
     sys.exit(loop_main(seam_name, config, parent_pid, notify))
 
 

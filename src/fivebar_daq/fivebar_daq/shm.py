@@ -8,7 +8,8 @@ writable buffer (a ``bytearray`` in unit tests):
 * :class:`SampleRing`: the loop's samples, a single-writer ring of fixed-size float64 records
   (:data:`RECORD_FIELDS`: sequence number, the CLOCK_REALTIME stamp of the encoder read as
   whole seconds + nanoseconds, the monotonic cycle start, positions, velocities, applied
-  torques, :data:`FLAGS` bits, cycle and law times, the law's eight report values). Readers keep their own
+  torques, :data:`FLAGS` bits, cycle and law times, the law's eight report
+  values). Readers keep their own
   cursor and `SampleRing.drain` everything written since their last call, in batches; a reader
   the writer lapped is told how many samples it lost. No torn reads: the writer marks a record
   invalid, writes it, then writes its sequence number (a seqlock per record); the reader reads

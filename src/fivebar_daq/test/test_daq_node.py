@@ -70,7 +70,8 @@ class Harness:
             return hw
 
         backend = Backend('recording', 'test_daq_node', LOOP_SPEC, create, simulated=False)
-        params = [Parameter('autostart', value=False), Parameter('rate_hz', value=500.0)]
+        params = [Parameter('autostart', value=False), Parameter('rate_hz', value=500.0),
+                  Parameter('io_process', value=False)]  # the recording backend is in-process
         params += [Parameter(k, value=v) for k, v in (overrides or {}).items()]
         try:
             self.node = HardwareNode(backend, context=self.context, parameter_overrides=params)
@@ -387,7 +388,8 @@ def test_fake_hardware_parameters_as_ros2_param_describe_shows_them():
         # unconfigured: a change of a configure-time parameter is taken on the next configure
         assert node.set_parameters([Parameter('io_delay', value=2)])[0].successful
         assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        config = node.hardware.config
+        config = node.loop.config.backend_kwargs['config']  # what the loop process builds
+        assert node.loop.alive
         assert config.io_delay == 2 and config.clock == 'realtime'
         assert config.plant.viscous_friction == (1e-3, 1e-3)
         assert config.counts_per_rev == 4 * rig.PULSES_PER_REV

@@ -278,11 +278,11 @@ def test_lifecycle_deactivate_zeroes_outputs(client, fake_node):
     request.transition.id = Transition.TRANSITION_DEACTIVATE
     assert client.call(client.change_state, request).success
     assert effort_is(client, [0.0, 0.0])
-    time.sleep(0.2)
-    count = client.count()
-    time.sleep(0.3)
-    assert client.count() == count  # inactive: nothing published by the loop
-    assert list(client.last().effort) == [0.0, 0.0]
+    # inactive, as a ros2_control component: the loop process still reads and publishes the
+    # joint states (the device can be watched), every effort 0 while commands keep coming
+    t0 = time.monotonic()
+    assert testing.wait_for(lambda: len(client.since(t0)) >= 50, 10.0)
+    assert all(list(m.effort) == [0.0, 0.0] for m in client.since(t0))
     assert testing.wait_for(
         lambda: client.diagnostic_values().get('lifecycle_state') == 'inactive'
         and client.diagnostic_values().get('output_volts') == '0.0000, 0.0000'
