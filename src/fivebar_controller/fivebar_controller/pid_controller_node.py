@@ -61,6 +61,20 @@ target, force, parameter and lifecycle callbacks of the executor thread.
 ``/fivebar/controller_state`` is published from the I/O thread every ``state_decimation``-th
 cycle (default 1: every cycle).
 
+Law in the loop process (:meth:`PidControllerNode.attach_loop`, haptic_loop_node with the
+hardware node's ``io_process`` true): the control law runs in the DAQ's real-time loop process
+as :class:`fivebar_controller.loop_law.ControllerLaw`, built there from
+:meth:`~PidControllerNode.law_kwargs`. The node then computes nothing per sample: it keeps its
+core for the inverse kinematics of targets, the validation of force commands and the haptic
+passivity check, and encodes every change (configure, activate, deactivate, targets, force
+command, accepted parameters) into the law mailbox (:func:`~fivebar_controller.loop_law.
+encode_params`) that it writes with the hardware node's ``set_law_params``.
+``/fivebar/controller_state`` is built from the loop's ring records (the joint-state sample
+plus the law's report, :func:`~fivebar_controller.loop_law.decode_report`) in the hardware
+node's drain thread (:meth:`~PidControllerNode.on_loop_samples`), every ``state_decimation``-th
+record, only while the node is active. Not active (also before the first activation): the law
+answers zero torque once, then no command, and the loop's watchdog holds 0 V.
+
 Ctrl+C / SIGTERM: the node deactivates (one last zero effort command while the context is
 valid; if it is not, the reason is logged and the DAQ's watchdog zeroes the output) and takes
 the lifecycle shutdown transition.
@@ -93,6 +107,7 @@ from sensor_msgs.msg import JointState
 
 from .controller import FiveBarController
 from .haptic_setup import HapticSetup
+from . import loop_law
 from .params import HAPTIC_SPEC, node_spec, PID_SPEC
 from .pid import PidConfig
 
@@ -151,6 +166,13 @@ class PidControllerNode(LifecycleNode):
         self._stamps = collections.deque(maxlen=201)
         self._rate = math.nan
         self._rate_warn_next = 0.0
+        # law in the loop process (attach_loop)
+        self._law_write = None
+        self._law_fields = None
+        self._law = loop_law.LawParams()
+        self._law_blob = None
+        self._law_targets = {0: None}  # target_seq -> Cartesian target (or None)
+        self._law_lock = threading.Lock()  # serialises the mailbox writes
 
     @staticmethod
     def _rig_values(values):
@@ -189,6 +211,7 @@ class PidControllerNode(LifecycleNode):
             self._max_age = values['max_state_age']
             self._decimation = values.get('state_decimation', 1)
         self._create_interfaces()
+        self._send_law(settings=values, active=False)
         cfg = core.pid.config
         self.get_logger().info(
             f'controller configured: mode {core.mode}, Kp={cfg.kp} Ki={cfg.ki} Kd={cfg.kd}, '
@@ -204,6 +227,8 @@ class PidControllerNode(LifecycleNode):
             self._stamps.clear()
             self._zero_pending = False
             self._active = True
+        self._send_law(epoch=self._law.epoch + 1, active=True, force=(0.0, 0.0),
+                       target=(loop_law.TARGET_NONE, None, None))
         # (no rate warning in the first 2 s: the first window includes the DAQ's start-up)
         self._rate_warn_next = time.monotonic() + 2.0
         self.get_logger().info(f'controller active: mode {self.core.mode}, no target yet')
@@ -303,6 +328,7 @@ class PidControllerNode(LifecycleNode):
         with self._lock:
             self._active = False
             self._zero_pending = self.inprocess
+        self._send_law(active=False)
         self.publish_zero(why)
 
     def publish_zero(self, reason='shutting down'):
@@ -368,6 +394,7 @@ class PidControllerNode(LifecycleNode):
         except Exception as exc:  # noqa: B902  (validated before; never kill the executor)
             self.get_logger().error(f'applying {sorted(changes)} failed: {one_line(exc)}')
             return
+        self._send_law(settings=values)
         if 'torque_limit' in changes:
             self.rig.publish(self._rig_values(values))
         if haptic:
@@ -400,6 +427,7 @@ class PidControllerNode(LifecycleNode):
             self.get_logger().warning(f'target ({x:.4f}, {y:.4f}) rejected: {why}; keeping '
                                       'the previous target')
             return
+        self._send_law(target=(loop_law.TARGET_POINT, goal, core.target_point))
         q = np.degrees(goal)
         self.get_logger().info(f'new target ({x:.4f}, {y:.4f}) m -> motor angles '
                                f'({q[0]:.2f}, {q[1]:.2f}) deg')
@@ -414,9 +442,11 @@ class PidControllerNode(LifecycleNode):
             return
         with self._lock:
             ok, why = self.core.set_target_joints(theta)
+            point = self.core.target_point
         if not ok:
             self.get_logger().warning(f'joint target rejected: {why}')
             return
+        self._send_law(target=(loop_law.TARGET_JOINTS, theta, point))
         q = np.degrees(theta)
         self.get_logger().info(f'new joint target ({q[0]:.2f}, {q[1]:.2f}) deg')
 
@@ -425,6 +455,8 @@ class PidControllerNode(LifecycleNode):
             return
         with self._lock:
             ok, why = self.core.set_force_command((msg.wrench.force.x, msg.wrench.force.y))
+            force = self.core.force_command
+        self._send_law(force=(float(force[0]), float(force[1])))
         if not ok:
             self.get_logger().warning(f'force command rejected: {why}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
@@ -481,9 +513,146 @@ class PidControllerNode(LifecycleNode):
                                           throttle_duration_sec=WARN_THROTTLE_S)
         return torque
 
+    # -------------------------------------------------------------- law in the loop process
+    def attach_loop(self, write, fields, flags):
+        """
+        Run the law in the DAQ's loop process: ``write(values)`` writes the law mailbox.
+
+        ``write``: the hardware node's ``set_law_params``; ``fields`` / ``flags``: the ring
+        record's field indices and flag bits (``fivebar_daq.shm.FIELD`` / ``FLAGS``). The
+        current state (settings, lifecycle, target, force) is written at once. The hardware
+        node runs :data:`~fivebar_controller.loop_law.LAW_NAME` with :meth:`law_kwargs` and
+        :attr:`law_slots`, and calls :meth:`on_loop_samples` with the loop's records.
+        """
+        self._law_fields = (fields['stamp_sec'], fields['stamp_nsec'], fields['q0'],
+                            fields['q1'], fields['v0'], fields['v1'], fields['flags'],
+                            fields['law0'], int(flags['final']))
+        self._law_write = write
+        self._send_law()
+
+    def law_kwargs(self):
+        """Return the picklable kwargs of the in-loop law (the current parameter values)."""
+        return loop_law.law_kwargs(self.parameters.values)
+
+    @property
+    def law_slots(self):
+        """Return the number of law mailbox slots the settings need."""
+        return loop_law.law_slots(self.parameters.values)
+
+    def _send_law(self, settings=None, target=None, **changes):
+        """Record a change of what the law must do and write the mailbox (if attached)."""
+        with self._law_lock:
+            if settings is not None:
+                runtime = loop_law.runtime_settings(settings)
+                self._law_blob = loop_law.encode_settings(runtime)
+                changes.update(settings=runtime,
+                               settings_version=self._law.settings_version + 1)
+            if target is not None:
+                kind, joints, point = target
+                seq = self._law.target_seq + 1
+                nan2 = (math.nan, math.nan)
+                changes.update(
+                    target_seq=seq, target_kind=kind,
+                    target_joints=nan2 if joints is None else (float(joints[0]),
+                                                               float(joints[1])),
+                    target_point=nan2 if point is None else (float(point[0]),
+                                                             float(point[1])))
+                targets = self._law_targets
+                targets[seq] = changes['target_point'] if point is not None else None
+                for old in [k for k in targets if k < seq - 64]:
+                    del targets[old]
+            self._law = self._law.replace(**changes)
+            write = self._law_write
+            if write is None:
+                return
+            try:
+                write(loop_law.encode_params(self._law, self._law_blob or [0.0]))
+            except Exception as exc:  # noqa: B902  (never kill the executor; the log says it)
+                self.get_logger().error(f'law parameters not written: {one_line(exc)}')
+
+    def on_loop_samples(self, drained):
+        """
+        Publish /fivebar/controller_state from a batch of loop records (the drain thread).
+
+        Every ``state_decimation``-th record while the node is active; records of cycles the
+        law was off (the node not active yet or any more) and the loop's final record are
+        skipped. Never raises.
+        """
+        if not self._active or self._law_fields is None:
+            return
+        publisher = self._state_pub
+        core = self.core
+        if publisher is None or core is None:
+            return
+        sec, nsec, _, _, _, _, flags, _, final = self._law_fields
+        decimation = self._decimation
+        try:
+            for row in drained.records.tolist():
+                self._measure_rate_ns(int(row[sec]) * 1_000_000_000 + int(row[nsec]))
+                self._cycles += 1
+                if self._cycles % decimation or int(row[flags]) & final:
+                    continue
+                self._publish_record(row, core, publisher)
+        except Exception as exc:  # noqa: B902  (e.g. a publisher destroyed by a cleanup)
+            self.get_logger().warning(f'controller_state not published: {one_line(exc)}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _publish_record(self, row, core, publisher):
+        """Fill the controller state of one loop record (sample + law report) and publish."""
+        sec, nsec, iq0, iq1, iv0, iv1, _, law0, _ = self._law_fields
+        status = int(row[law0])
+        mode = status & 3
+        if mode == loop_law.MODE_OFF:
+            return
+        mode_name, _, sat1, sat2, _, seq = loop_law.unpack_status(status)
+        q0, q1, v0, v1 = row[iq0], row[iq1], row[iv0], row[iv1]
+        tau0, tau1 = row[law0 + 1], row[law0 + 2]
+        a, b, c, d, e = row[law0 + 3:law0 + 8]
+        nan = math.nan
+        if mode == loop_law.MODE_CODES['force']:
+            desired, error, integral, derivative = (q0, q1), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+            commanded, rendered, depth = (a, b), (c, d), e
+        else:
+            desired = (a, b)
+            error = (a - q0 if math.isfinite(a) else 0.0, b - q1 if math.isfinite(b) else 0.0)
+            derivative = (c, d)
+            integral = loop_law.unpack_pair(e)
+            commanded = rendered = (0.0, 0.0)
+            depth = 0.0
+        kin = core.kinematics.point(q0, q1) if math.isfinite(q0) and math.isfinite(q1) else None
+        ee = (kin[0], kin[1]) if kin is not None and kin[2] is not None else (nan, nan)
+        target = self._law_targets.get(seq) if mode == loop_law.MODE_CODES['position'] \
+            else None
+        target = target if target is not None else (nan, nan)
+        vpn, vlim = core.volts_per_nm, core.voltage_limit
+        state = self._state_msg
+        state.header.stamp.sec = int(row[sec])
+        state.header.stamp.nanosec = int(row[nsec])
+        state.mode = mode_name
+        state.desired = array.array('d', desired)
+        state.measured = array.array('d', (q0, q1))
+        state.error = array.array('d', error)
+        state.velocity = array.array('d', (v0, v1))
+        state.integral = array.array('d', integral)
+        state.derivative = array.array('d', derivative)
+        state.torque = array.array('d', (tau0, tau1))
+        state.voltage = array.array('d', (_clip(tau0 * vpn, vlim), _clip(tau1 * vpn, vlim)))
+        state.saturated = [sat1, sat2]
+        state.target.x, state.target.y = target
+        state.end_effector.x, state.end_effector.y = ee
+        state.cartesian_error.x = target[0] - ee[0]
+        state.cartesian_error.y = target[1] - ee[1]
+        state.force_commanded.x, state.force_commanded.y = commanded
+        state.force_rendered.x, state.force_rendered.y = rendered
+        state.wall_penetration = depth
+        publisher.publish(state)
+
     def _measure_rate(self, stamp):
         """Track the joint-state rate from the stamps; warn if below control_rate_hz."""
-        now = stamp.sec * 1_000_000_000 + stamp.nanosec
+        self._measure_rate_ns(stamp.sec * 1_000_000_000 + stamp.nanosec)
+
+    def _measure_rate_ns(self, now):
+        """Track the joint-state rate from a stamp in ns; warn if below control_rate_hz."""
         stamps = self._stamps
         if stamps and not 0 < now - stamps[-1] < 1_000_000_000:
             stamps.clear()  # a gap or a clock jump: start over
@@ -491,7 +660,10 @@ class PidControllerNode(LifecycleNode):
         if len(stamps) < stamps.maxlen:
             return
         self._rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
-        assumed = self.haptics.settings['control_rate_hz']
+        haptics = self.haptics
+        if haptics is None:
+            return
+        assumed = haptics.settings['control_rate_hz']
         # Throttled here: rclpy's own throttle runs after an expensive caller-frame lookup
         # (hundreds of µs), which at 1 kHz in the I/O thread would itself slow the loop.
         now_s = time.monotonic()
@@ -562,6 +734,11 @@ class PidControllerNode(LifecycleNode):
         state.force_rendered.x, state.force_rendered.y = (float(v) for v in step.force_rendered)
         state.wall_penetration = float(step.penetration)
         publisher.publish(state)
+
+
+def _clip(value, limit):
+    """Return ``value`` clipped to ±limit."""
+    return -limit if value < -limit else (limit if value > limit else value)
 
 
 def _doubles(values):

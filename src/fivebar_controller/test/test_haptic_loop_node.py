@@ -1,8 +1,9 @@
 """
 The in-process haptic loop (haptic_loop_node) on the simulated device at 1 kHz.
 
-haptic_loop_node (fake_hardware_node + pid_controller_node in one process, the controller in
-the I/O thread) runs as a process from its installed executable, alone: no kinematics_node (the
+haptic_loop_node (fake_hardware_node + pid_controller_node in one process, the law in the
+DAQ's loop process: io_process true, the default; the last test runs the I/O thread path) runs
+as a process from its installed executable, alone: no kinematics_node (the
 controller solves Cartesian targets itself); this process is the user and the hand. The tests
 of the module share one graph and run in order; the signal tests start their own loop.
 
@@ -15,6 +16,7 @@ import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from fivebar_controller.loop_law import LAW_NAME
 from fivebar_daq.daq_node import OUTPUTS_SAFE
 from fivebar_daq.hardware import HardwareInterface
 from fivebar_daq.io_loop import IoCore
@@ -323,6 +325,30 @@ def test_thesis_step_settles_at_1khz_with_no_kinematics_node_running(graph):
         f'error now {_error_mm(probe.states[-1]):.3f} mm\n{procs[0].log()[-2000:]}')
 
 
+def check_answers(before, after, cycles):
+    """Check from two /diagnostics that the law answered every cycle between them."""
+    if after.get('io') == 'process':
+        # The law in the loop process: the loop ran it in every cycle; no law error, and the
+        # watchdog never saw the law's answers stop (it trips after command_timeout without
+        # one); the node drained every record (none lost before /joint_states).
+        assert after['law'] == LAW_NAME and after['law_errors'] == '0', after
+        assert after['watchdog_trips'] == before['watchdog_trips'], (before, after)
+        assert after['records_lost'] == before['records_lost'], (before, after)
+        assert float(after['law_compute_p50_us']) > 0.0
+        print(f'law in the loop: compute p50/p99/max {after["law_compute_p50_us"]}/'
+              f'{after["law_compute_p99_us"]}/{after["law_compute_max_us"]} us, '
+              f'{after["rate_hz_achieved"]} Hz, overruns {after["overruns"]}')
+        return
+    # The loop's own account (the DAQ's cycles vs the controller's answers, counted in the
+    # I/O thread): every sample got a torque, at about 1 kHz, with no controller error.
+    answers = int(after['controller_answers']) - int(before['controller_answers'])
+    # (/diagnostics reads the two counters while the loop runs: each may be one cycle ahead)
+    # The two counters are read a few cycles apart; a drop would show as hundreds.
+    assert abs(answers - cycles) <= 5, (cycles, answers)
+    assert after['controller'] == 'in-process' and after['controller_errors'] == '0'
+    assert float(after['controller_compute_p50_us']) > 0.0
+
+
 def test_every_joint_state_is_answered_in_the_same_cycle_at_about_1khz(graph):
     probe, _ = graph
     probe.publish_target(THESIS_STEP_TARGET[0] + 0.004, THESIS_STEP_TARGET[1])  # some torque
@@ -333,16 +359,10 @@ def test_every_joint_state_is_answered_in_the_same_cycle_at_about_1khz(graph):
     count = len(probe.diagnostics)
     assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
     after = probe.last_diagnostics()
-    # The loop's own account (the DAQ's cycles vs the controller's answers, counted in the
-    # I/O thread): every sample got a torque, at about 1 kHz, with no controller error.
     cycles = int(after['cycles']) - int(before['cycles'])
-    answers = int(after['controller_answers']) - int(before['controller_answers'])
-    # (/diagnostics reads the two counters while the loop runs: each may be one cycle ahead)
-    # The two counters are read a few cycles apart; a drop would show as hundreds.
-    assert cycles > 1500 and abs(answers - cycles) <= 5, (cycles, answers)
+    assert cycles > 1500, cycles
     assert float(after['rate_hz_achieved']) > 800.0, after['rate_hz_achieved']
-    assert after['controller'] == 'in-process' and after['controller_errors'] == '0'
-    assert float(after['controller_compute_p50_us']) > 0.0
+    check_answers(before, after, cycles)
     # What this subscriber received: one Python process taking 2 x 1 kHz on a 2-core machine
     # shared with the loop loses messages of its own (the publishers keep the last 10), so
     # only the pairs it saw are compared (bench/bench_haptic_loop.py reports the shares).
@@ -405,7 +425,11 @@ def test_deactivated_controller_leaves_the_output_to_the_daq_and_resumes(graph):
     assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
     second = probe.last_diagnostics()
     assert int(second['cycles']) > int(first['cycles']) + 500
-    assert second['controller_answers'] == first['controller_answers']  # no more answers
+    if second.get('io') == 'process':
+        # the law answers nothing: the loop's watchdog holds the output at zero
+        assert second['watchdog_tripped'] == 'true' and second['law_errors'] == '0', second
+    else:
+        assert second['controller_answers'] == first['controller_answers']  # no more answers
     joints = [m for m in probe.joints if seconds(m) > done + 0.1]
     assert len(joints) > 200 and all(v == 0.0 for m in joints for v in m.effort)
     assert not [s for s in probe.states if seconds(s) > done]  # no controller_state either
@@ -459,3 +483,27 @@ def test_signal_leaves_outputs_safe_and_last_effort_zero(graph, sig):
     procs[0] = start_loop(testing.NodeProcess())
     count = len(probe.joints)
     assert probe.spin_until(lambda: len(probe.joints) > count + 100, 30), procs[0].log()
+
+
+def test_io_thread_path_without_the_loop_process(graph):
+    """io_process false: the law in the DAQ node's I/O thread, as before the loop process."""
+    probe, procs = graph
+    assert procs[0].stop(sig=signal.SIGINT, timeout=10) == 0
+    procs[0] = start_loop(testing.NodeProcess(), {'io_process': False})
+    count = len(probe.joints)
+    assert probe.spin_until(lambda: len(probe.joints) > count + 100, 30), procs[0].log()
+    assert drive(probe), procs[0].log()[-2000:]
+    count = len(probe.diagnostics)
+    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    before = probe.last_diagnostics()
+    probe.window(2.0)
+    count = len(probe.diagnostics)
+    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    after = probe.last_diagnostics()
+    assert 'io' not in after or after['io'] != 'process', after
+    check_answers(before, after, int(after['cycles']) - int(before['cycles']))
+    assert 'runs in the I/O thread' in procs[0].log()
+    code = procs[0].stop(sig=signal.SIGTERM, timeout=10)
+    log = procs[0].log()
+    assert code == 0 and log.strip().splitlines()[-1].endswith(OUTPUTS_SAFE), log[-1500:]
+    procs[0] = start_loop(testing.NodeProcess())  # the fixture stops it
