@@ -18,7 +18,8 @@ its deadlines with ``fivebar_daq.rt_loop``'s own scheduling, waiter and deadline
 same strategy, spin and priority (``fivebar_testing.benchkit.run_floor``).
 
 Per run, from the loop (its ring, via /diagnostics; the node's percentiles cover its own
-diagnostics window, so the run's p50 is the median window and p99/max the worst window):
+statistics window, the last ``stats_window_samples`` records: of the readings whose window lies
+inside the run, the run's p50 is the median reading and p99/max the worst):
 achieved rate (Δcycles / Δstamp), overruns (a cycle ending past its next deadline), late
 cycles, period jitter p50/p99/max, law compute p50/p99 (haptic); from the subscriber's
 stamps (the loop's encoder-read times): rate, missing periods, jitter p50/p99/max over the
@@ -49,6 +50,10 @@ RT_LOOP_CODE = {'scheduling': 'fivebar_daq.rt_loop:configure_scheduling',
 POINTS = ((0.03, 0.15), (0.034, 0.15))
 EXECUTABLES = {'haptic': ('fivebar_controller', 'haptic_loop_node'),
                'fake': ('fivebar_daq', 'fake_hardware_node')}
+
+#: Printed when the node's statistics window is longer than the run.
+PARTIAL = (' (PARTIAL: the loop\'s statistics window is longer than the run, its percentiles '
+           'include warm-up samples; run longer)')
 
 
 def parse_param(text):
@@ -168,7 +173,7 @@ def print_row(row, load):
           f'{f(s["max_gap_ms"], ".2f")} ms, jitter p50/p99/max {f(s["jit50"])}/'
           f'{f(s["jit99"])}/{f(s["jitmax"], ".0f")} µs; CPU node {f(row["cpu_node"], ".0f")} '
           f'% loop {f(row["cpu_loop"], ".0f")} % (pid {row["loop_pid"]}); diagnostics window '
-          f'{f(row["diag_seconds"], ".1f")} s; '
+          f'{f(row["diag_seconds"], ".1f")} s{PARTIAL if row["diag_partial"] else ""}; '
           f'{row["scheduling"]} (wait {row["wait_strategy"]}, spin {row["spin_us"]} µs); load '
           f'{row["load_before"]} -> {row["load_after"]}', flush=True)
 
@@ -191,7 +196,8 @@ def table(results):
         rows.append([EXECUTABLES[row['kind']][1], f'{row["rate_hz"]:g}', row['strategy'],
                      load, f'{row["seconds"]:g}', f(row['rate'], '.2f'),
                      f(row['overruns'], '.0f'),
-                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}', law,
+                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}'
+                     + ('*' if row['diag_partial'] else ''), law,
                      f'{f(s["recv_rate"], ".2f")} / {s["missing"]} / {f(s["jit99"])}',
                      f'{f(row["cpu_node"], ".0f")}/{f(row["cpu_loop"], ".0f")}', fl,
                      f'{row["load_before"].split("/")[0]} → {row["load_after"].split("/")[0]}',
@@ -253,8 +259,14 @@ def main(argv=None):
             print(f'  scheduling {EXECUTABLES[row["kind"]][1]} {row["strategy"]}: '
                   f'{row["scheduling"]}' + (f'; floor: {floor["scheduling"]}' if floor
                                             else ''))
-    print('  jitter and law from /diagnostics: p50 = median of the 1-s windows, p99/max = '
-          'worst window; subscriber figures from the /joint_states stamps over the whole run')
+    print(f'  jitter and law from /diagnostics: the loop\'s statistics cover its last '
+          f'{kit.fmt(results[0][1]["stats_span"], "g")} s of records; of the readings whose '
+          'span lies inside the run, p50 = the median reading, p99/max = the worst; '
+          'subscriber figures from the /joint_states stamps over the whole run (jitter over '
+          'stamp pairs one period apart)')
+    if any(row['diag_partial'] for _, row, _ in results):
+        print('  * the loop\'s statistics window is longer than the run: its percentiles '
+              'include warm-up samples')
     print()
     print(table(results))
     return 0

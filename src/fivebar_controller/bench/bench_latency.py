@@ -312,23 +312,27 @@ def report(graph, floor, load):
 
 
 def table(results):
-    """Return the README table."""
+    """Return the README table (latency at the middleware's receive time; callback ratio too)."""
     f = kit.fmt
+
+    def pair(x):
+        return f'{f(x["p50"], ".2f")}/{f(x["p99"], ".2f")}'
+
+    def ratios(g, p, k):
+        return ('-' if p is None else f'{f(kit.ratio(g[k]["p50"], p[k]["p50"]), ".2f")}/'
+                f'{f(kit.ratio(g[k]["p99"], p[k]["p99"]), ".2f")}')
     header = ['Hz', 'load', 's', 'missing / largest gap ms', 'answered %',
               'graph p50/p99 ms', 'ping-pong p50/p99 ms', 'ratio p50/p99',
-              'CPU hw / loop / ctrl %', 'load avg']
+              'ratio at the callback p50/p99', 'CPU hw / loop / ctrl %', 'load avg']
     rows = []
     for load, g, p in results:
-        k = 'callback'
-        ratio = ('-' if p is None else
-                 f'{f(kit.ratio(g[k]["p50"], p[k]["p50"]), ".2f")}/'
-                 f'{f(kit.ratio(g[k]["p99"], p[k]["p99"]), ".2f")}')
-        pp = '-' if p is None else f'{f(p[k]["p50"], ".2f")}/{f(p[k]["p99"], ".2f")}'
         cpu = g['cpu']
         rows.append([f'{g["rate_hz"]:g}', load, f'{g["seconds"]:g}',
                      f'{g["stamps"]["missing"]} / {f(g["stamps"]["max_gap_ms"], ".1f")}',
-                     f(g['answered']), f'{f(g[k]["p50"], ".2f")}/{f(g[k]["p99"], ".2f")}', pp,
-                     ratio, f'{f(cpu["hardware"], ".0f")} / {f(cpu["loop"], ".0f")} / '
+                     f(g['answered']), pair(g['received']),
+                     '-' if p is None else pair(p['received']), ratios(g, p, 'received'),
+                     ratios(g, p, 'callback'),
+                     f'{f(cpu["hardware"], ".0f")} / {f(cpu["loop"], ".0f")} / '
                      f'{f(cpu["controller"], ".0f")}',
                      f'{g["load_before"].split("/")[0]} → '
                      f'{(p or g)["load_after"].split("/")[0]}'])
@@ -374,8 +378,10 @@ def main(argv=None):
             results.append((load, graph, floor))
     print()
     print(kit.machine_line('bench_latency done'))
-    print('  latency: receive time in this process\'s callback − the stamp (the joint state\'s '
-          'encoder read; the ping\'s publish); ratio = graph / ping-pong (goal <= 1.3)')
+    print('  latency: the middleware\'s receive time in this process − the stamp (the joint '
+          'state\'s encoder read; the ping\'s publish), two hops each; ratio = graph / '
+          'ping-pong (goal <= 1.3); "at the callback": the time this process\'s callback ran '
+          '(adds its executor\'s delay: here it also takes /joint_states during the graph)')
     print()
     print(table(results))
     return 0

@@ -13,7 +13,8 @@ load, the floor: a bare Python loop in a spawned process that only waits for its
 priority).
 
 Per run: the loop's own figures from /diagnostics (achieved rate Δcycles / Δstamp, overruns,
-late cycles, period jitter p50 of the median window and p99/max of the worst window), the
+late cycles, period jitter: p50 the median and p99/max the worst of the readings whose
+statistics window, the last ``stats_window_samples`` records, lies inside the run), the
 subscriber's (messages, rate, missing periods, largest gap, stamp jitter p50/p99/max over the
 run: the stamps are the loop's encoder-read times), the CPU share (100 % = one core; /proc
 utime+stime) of the node process, of its loop child (/diagnostics ``loop_pid`` or its child
@@ -38,6 +39,10 @@ from fivebar_testing import harness as testing
 RT_LOOP_CODE = {'scheduling': 'fivebar_daq.rt_loop:configure_scheduling',
                 'waiter': 'fivebar_daq.rt_loop:make_waiter',
                 'run_cycles': 'fivebar_daq.rt_loop:run_cycles'}
+
+#: Printed when the node's statistics window is longer than the run.
+PARTIAL = (' (PARTIAL: the loop\'s statistics window is longer than the run, its percentiles '
+           'include warm-up samples; run longer)')
 
 
 def parse_param(text):
@@ -89,7 +94,8 @@ def print_row(row, load):
           f'{load}: {row["seconds"]:g} s; loop {f(row["rate"], ".2f")} Hz, '
           f'{f(row["overruns"], ".0f")} overruns, {f(row["late"], ".0f")} late, jitter '
           f'p50/p99/max {f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")} µs '
-          f'(diagnostics window {f(row["diag_seconds"], ".1f")} s); subscriber '
+          f'(diagnostics window {f(row["diag_seconds"], ".1f")} s'
+          f'{PARTIAL if row["diag_partial"] else ""}); subscriber '
           f'{s["received"]} msgs, {f(s["recv_rate"], ".2f")} Hz received, {s["missing"]} '
           f'missing, largest gap {f(s["max_gap_ms"], ".2f")} ms, stamp jitter p50/p99/max '
           f'{f(s["jit50"])}/{f(s["jit99"])}/{f(s["jitmax"], ".0f")} µs; CPU node '
@@ -113,7 +119,8 @@ def table(results):
               f'{f(floor["cpu"], ".0f")}')
         rows.append([f'{row["rate_hz"]:g}', row['strategy'], load, f'{row["seconds"]:g}',
                      f(row['rate'], '.2f'), f(row['overruns'], '.0f'),
-                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}',
+                     f'{f(row["jit50"])}/{f(row["jit99"])}/{f(row["jitmax"], ".0f")}'
+                     + ('*' if row['diag_partial'] else ''),
                      f'{s["received"]} / {s["missing"]} / {f(s["max_gap_ms"], ".2f")}',
                      f'{f(s["jit50"])}/{f(s["jit99"])}/{f(s["jitmax"], ".0f")}',
                      f'{f(row["cpu_node"], ".0f")} / {f(row["cpu_loop"], ".0f")}', fl,
@@ -173,9 +180,14 @@ def main(argv=None):
         if load == results[0][0]:
             print(f'  scheduling {row["rate_hz"]:g} Hz {row["strategy"]}: {row["scheduling"]}'
                   + (f'; floor: {floor["scheduling"]}' if floor else ''))
-    print('  loop jitter from /diagnostics: p50 = median of the 1-s windows, p99/max = worst '
-          'window; stamp jitter from the /joint_states stamps over the whole run (pairs one '
-          'period apart)')
+    print(f'  loop jitter from /diagnostics: the loop\'s statistics cover its last '
+          f'{kit.fmt(results[0][1]["stats_span"], "g")} s of records; of the readings whose '
+          'span lies inside the run, p50 = the median reading, p99/max = the worst; '
+          'subscriber figures from the /joint_states stamps over the whole run (jitter over '
+          'stamp pairs one period apart)')
+    if any(row['diag_partial'] for _, row, _ in results):
+        print('  * the loop\'s statistics window is longer than the run: its percentiles '
+              'include warm-up samples')
     print()
     print(table(results))
     return 0 if all(math.isfinite(r['sub']['rate']) for _, r, _ in results) else 1

@@ -245,9 +245,13 @@ class DiagLog:
 
     :meth:`add` each message's values with its header stamp (s); :meth:`mark_start` /
     :meth:`mark_end` bound the window (the reading in force at each bound is the latest one
-    received before it; call :meth:`mark_end` after one more diagnostics period). A node's
-    percentiles are computed over its own short window (the last second or so), so the run's
-    figure is the worst window (p99, max) or the median window (p50); counters are deltas.
+    received before it; call :meth:`mark_end` after one more diagnostics period). Counters
+    are deltas over the window. A node's percentiles cover its own statistics window (the last
+    ``stats_window_samples`` records when it reports them, else the last second): a reading
+    counts only when that span lies inside the measured run (stamp − span >= the start), so
+    no warm-up sample leaks in; the run's figure is the worst such reading (p99, max) or the
+    median one (p50). When no reading qualifies (a run shorter than the node's window), the
+    last one is used and :attr:`partial` is set.
     """
 
     def __init__(self):
@@ -255,6 +259,8 @@ class DiagLog:
         self.entries = []  # (stamp s, dict)
         self._start = None
         self._end = None
+        self._t_start = None
+        self.partial = False
 
     def add(self, stamp, values):
         """Keep one message's values (a dict of strings) stamped ``stamp`` (s)."""
@@ -270,6 +276,7 @@ class DiagLog:
     def mark_start(self):
         """Start the window now (at the next entry)."""
         self._start = len(self.entries)
+        self._t_start = time.time()
 
     def mark_end(self):
         """End the window now (after the last entry)."""
@@ -296,11 +303,26 @@ class DiagLog:
         return (_float(entries[-1][1][key]) - _float(entries[0][1][key])) / \
             (entries[-1][0] - entries[0][0])
 
+    @staticmethod
+    def span(values):
+        """Return the time (s) a reading's percentiles cover (its statistics window)."""
+        samples = _float(values.get('stats_window_samples'))
+        rate = _float(values.get('rate_hz_target'))
+        if math.isfinite(samples) and math.isfinite(rate) and samples > 0 and rate > 0:
+            return samples / rate
+        return 1.0
+
     def values(self, key):
-        """Return the window's readings of ``key`` as floats (the one before the start out)."""
+        """Return the readings of ``key`` whose statistics lie inside the run (floats)."""
         start = self._start or 0
         end = self._end if self._end is not None else len(self.entries)
-        return np.array([_float(v[key]) for _, v in self.entries[start:end] if key in v])
+        entries = [(s, v) for s, v in self.entries[start:end] if key in v]
+        t0 = self._t_start if self._t_start is not None else -math.inf
+        inside = [v for s, v in entries if s - self.span(v) >= t0 - 0.05]
+        if not inside and entries:
+            self.partial = True
+            inside = [entries[-1][1]]
+        return np.array([_float(v[key]) for v in inside])
 
     def worst(self, key):
         """Return the largest reading of ``key`` in the window (nan if none)."""
@@ -741,7 +763,10 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
     loop's own figures from the diagnostics: ``rate`` (Δcycles / Δstamp), ``overruns``,
     ``late`` (counter deltas over the diagnostics window, which spans the run plus up to two
     diagnostics periods), ``jit50`` (median window), ``jit99``/``jitmax`` (worst window), and
-    ``law50``/``law99``/``lawmax`` (``law_compute_*`` or ``controller_compute_*``).
+    ``law50``/``law99``/``lawmax`` (``law_compute_*`` or ``controller_compute_*``), each from
+    the readings whose statistics window lies inside the run (:class:`DiagLog`);
+    ``diag_partial``: no reading did (the run is shorter than the node's window, ``stats_span``
+    s), so the last one, which includes warm-up samples, was used.
     """
     import rclpy
     context = rclpy.Context()
@@ -803,7 +828,7 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
     if not math.isfinite(rate):
         rate = d.median('rate_hz_achieved')
     window = d.window()
-    return {
+    out = {
         'diag': d, 'sub': stamp_figures(np.array(probe.stamps, dtype=np.int64) / 1e9, period),
         'cpu_node': cpu['node'], 'cpu_loop': cpu['loop'], 'loop_pid': loop_pid,
         'load_before': load_before, 'load_after': load_after, 'seconds': float(duration),
@@ -817,6 +842,9 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
         'wait_strategy': d.latest('wait_strategy', 'n/a'),
         'spin_us': d.latest('spin_us', 'n/a'),
     }
+    out['diag_partial'] = d.partial  # after the percentiles above were read
+    out['stats_span'] = DiagLog.span(window[-1][1]) if window else math.nan
+    return out
 
 
 # --------------------------------------------------------------------------- output
