@@ -10,8 +10,10 @@ activated through an encoded mailbox as the node does). p50, p99 and max in µs 
 process. Samples: a synthetic approach of the thesis step (1 ms apart). Cases: position mode
 (the node's default law, the thesis step as a Cartesian target), position mode with the
 minimum-jerk approach (IK per cycle), force mode with a wall in contact, a commanded force
-and the friction feed-forward, and the mailbox decode of a settings change (``set_params``,
-called by the loop only when the node writes the mailbox). Goal (issue #10): law p99 <= 30 µs.
+and the friction feed-forward, position mode paced at 1 kHz (``--paced`` s: one call
+per millisecond, as in the loop process, where cold caches make each call slower), and the
+mailbox decode of a settings change (``set_params``, called by the loop only when the node
+writes the mailbox). Goal (issue #10): law p99 <= 30 µs.
 
 Prints the date, the machine, the load average before and after, and the wall time.
 Usage: ``python3 bench/bench_loop_law.py [--cycles N]``.
@@ -73,14 +75,28 @@ def make(values, first, target=THESIS_STEP_TARGET, force=(0.0, 0.0)):
     return law, p, slots
 
 
-def time_compute(law, data):
-    """Return per-call times (µs) of ``law.compute`` over the samples."""
+def time_compute(law, data, period=0.0):
+    """
+    Return per-call times (µs) of ``law.compute`` over the samples.
+
+    ``period`` (s) > 0: one call per period on absolute deadlines (sleep, then spin the last
+    200 µs), as the loop process calls it: caches and branch predictors cool down between
+    calls, so this is the figure to compare with the loop's own ``law_compute_*_us``.
+    """
     clock = time.perf_counter_ns
     compute = law.compute
     out = np.zeros(len(data), dtype=np.int64)
     gc.collect()
     gc.freeze()
+    deadline = time.monotonic()
     for i, (t, q1, q2, v1, v2) in enumerate(data):
+        if period:
+            deadline += period
+            remaining = deadline - 200e-6 - time.monotonic()
+            if remaining > 0.0:
+                time.sleep(remaining)
+            while time.monotonic() < deadline:
+                pass
         start = clock()
         compute(t, q1, q2, v1, v2)
         out[i] = clock() - start
@@ -113,6 +129,8 @@ def main():
     """Run the cases and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--cycles', type=int, default=100_000)
+    parser.add_argument('--paced', type=float, default=10.0,
+                        help='seconds of the paced 1 kHz case (0: skip)')
     args = parser.parse_args()
     start = time.monotonic()
     print(f'bench_loop_law: {datetime.datetime.now().isoformat(timespec="seconds")}, '
@@ -131,6 +149,11 @@ def main():
             'passivity.delay_samples': 0}
     law, _, _ = make(wall, data[0], force=(0.05, -0.2))
     row('force, wall + force + friction feed-forward', time_compute(law, data))
+    if args.paced > 0:
+        law, _, _ = make(base, data[0])
+        paced = data[:int(args.paced / PERIOD)]
+        row('position, paced at 1 kHz (sleep + 200 µs spin)',
+            time_compute(law, paced, PERIOD))
     law, params, slots = make(base, data[0])
     row(f'set_params: a gain change ({slots} slots)',
         time_set_params(law, params, slots, max(100, args.cycles // 100)))
