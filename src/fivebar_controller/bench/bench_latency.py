@@ -164,6 +164,7 @@ def run_graph(rate, args):
     context = rclpy.Context()
     rclpy.init(context=context)
     procs = {}
+    pids = {}
     rec = None
     try:
         rec = Recorder(rclpy, context)
@@ -204,6 +205,7 @@ def run_graph(rate, args):
         if rec is not None:
             rec.close()
         rclpy.try_shutdown(context=context)
+    kit.warn_if_alive(pids.get('loop'), 'the loop process of fake_hardware_node')
     js, ef = rec.data['joint_states'], rec.data['effort_command']
     stamps = np.array([r[0] for r in js], dtype=np.int64)
     answered = len({r[0] for r in ef} & set(stamps.tolist()))
@@ -312,7 +314,7 @@ def report(graph, floor, load):
 
 
 def table(results):
-    """Return the README table (latency at the middleware's receive time; callback ratio too)."""
+    """Return the README table: latency at the middleware's receive time, callback ratio too."""
     f = kit.fmt
 
     def pair(x):

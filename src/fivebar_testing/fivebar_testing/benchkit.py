@@ -118,6 +118,29 @@ def children(pid):
     return out
 
 
+def wait_gone(pid, timeout=5.0):
+    """Wait until process ``pid`` is gone (or a zombie); return whether it is."""
+    def gone():
+        try:
+            with open(f'/proc/{pid}/stat') as stream:
+                return stream.read().rsplit(')', 1)[1].split()[0] in ('Z', 'X')
+        except OSError:
+            return True
+    deadline = time.monotonic() + timeout
+    while not gone() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return gone()
+
+
+def warn_if_alive(pid, what, timeout=5.0):
+    """Print a warning when ``pid`` (e.g. a loop child) outlives its node by ``timeout`` s."""
+    if pid and not wait_gone(pid, timeout):
+        print(f'WARNING: {what} (pid {pid}) still runs {timeout:g} s after its node exited: '
+              f'{cmdline(pid)}', flush=True)
+        return True
+    return False
+
+
 def cmdline(pid):
     """Return the command line of ``pid`` as one string ('' if it is gone)."""
     try:
@@ -773,6 +796,7 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
     rclpy.init(context=context)
     procs = []
     probe = None
+    loop_pid = None
     period = 1.0 / float(rate_hz)
 
     def logs():
@@ -822,6 +846,7 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
         if probe is not None:
             probe.close()
         rclpy.try_shutdown(context=context)
+    leftover = warn_if_alive(loop_pid, f'the loop process of {executable}')
     d = probe.diag
     law = 'law_compute' if d.latest('law_compute_p50_us') is not None else 'controller_compute'
     rate = d.rate('cycles')
@@ -843,6 +868,7 @@ def run_loop_node(package, executable, params, rate_hz, duration, warmup, extra=
         'spin_us': d.latest('spin_us', 'n/a'),
     }
     out['diag_partial'] = d.partial  # after the percentiles above were read
+    out['loop_leftover'] = leftover
     out['stats_span'] = DiagLog.span(window[-1][1]) if window else math.nan
     return out
 
