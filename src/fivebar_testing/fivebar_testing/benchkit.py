@@ -541,7 +541,7 @@ def run_floor(rate_hz, strategy, spin_us, priority, cpu, duration, warmup=1.0, c
             'late': int(np.count_nonzero(flags & 2)),
             'jit50': _pct(jitter, 50), 'jit99': _pct(jitter, 99),
             'jitmax': float(jitter.max()) if jitter.size else math.nan,
-            'cpu': cpu_pct, 'seconds': span, 'scheduling': scheduling}
+            'cpu': cpu_pct, 'seconds': span, 'cycles': int(t.size), 'scheduling': scheduling}
 
 
 # --------------------------------------------------------------------------- ROS floor
