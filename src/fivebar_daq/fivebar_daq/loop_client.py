@@ -122,6 +122,7 @@ class LoopClient:
         self.publish_errors = 0
         self.last_publish_error = ''
         self.failure: Optional[str] = None
+        self._final_counters: Optional[dict] = None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, timeout: float = 30.0) -> None:
@@ -143,6 +144,7 @@ class LoopClient:
         if thread is not None:
             thread.join(timeout)
         self._drain_once()
+        self._final_counters = self.loop.counters()
         self.loop.close()
         return exit_
 
@@ -242,6 +244,8 @@ class LoopClient:
 
     def counters(self) -> dict:
         """Return a snapshot of what the loop counts (fivebar_daq.shm.Counters)."""
+        if self._final_counters is not None:  # stopped: the seam is gone, its last values
+            return dict(self._final_counters)
         return self.loop.counters()
 
     # ------------------------------------------------------------------ mailboxes

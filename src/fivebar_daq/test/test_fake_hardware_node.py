@@ -10,12 +10,14 @@ figures come from bench/bench_joint_states.py.
 """
 
 import gc
+import json
 import math
+import os
 import signal
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from fivebar_daq.daq_node import OUTPUTS_SAFE
 from fivebar_testing import harness as testing
 from geometry_msgs.msg import WrenchStamped
@@ -401,3 +403,120 @@ def test_parameters_through_the_ros_services(client, fake_node):
     finally:
         client.node.destroy_client(describe)
         client.node.destroy_client(set_parameters)
+
+
+# --------------------------------------------------------------------------- the loop process
+
+def _diagnostic_status(client):
+    """Return the latest diagnostics status of the node, or None."""
+    for array in reversed(client.diagnostics):
+        for status in array.status:
+            if NODE in status.name:
+                return status
+    return None
+
+
+def _loop_pid(client, proc):
+    assert testing.wait_for(lambda: client.diagnostic_values().get('loop_pid'), 10.0), \
+        proc.log()
+    return int(client.diagnostic_values()['loop_pid'])
+
+
+def test_the_loop_is_a_process_of_its_own_with_its_scheduling_in_diagnostics(client, fake_node):
+    pid = _loop_pid(client, fake_node)
+    assert pid != fake_node.pid
+    with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    assert int(fields[1]) == fake_node.pid  # the node's child
+    assert int(fields[2]) == pid  # in a process group of its own (Ctrl+C goes to the node)
+    values = client.diagnostic_values()
+    assert values['io'] == 'process' and values['wait_strategy'] == 'sleep_spin'
+    assert values['scheduling'].startswith(('SCHED_FIFO', 'SCHED_OTHER')), values
+    with open(f'/proc/{pid}/cmdline', 'rb') as stream:
+        assert b'rclpy' not in stream.read()
+    with open(f'/proc/{pid}/maps', encoding='ascii', errors='replace') as stream:
+        assert 'librcl' not in stream.read()  # no ROS in the loop process
+
+
+def test_loop_process_killed_the_node_reports_and_stops(client, fake_node):
+    client.stream([0.03, -0.03])
+    assert effort_is(client, [0.03, -0.03]), fake_node.log()
+    pid = _loop_pid(client, fake_node)
+    os.kill(pid, signal.SIGKILL)
+    assert fake_node.wait_for_log('killed by SIGKILL', 10.0), fake_node.log()
+    assert testing.wait_for(
+        lambda: client.diagnostic_values().get('lifecycle_state') == 'unconfigured'
+        and _diagnostic_status(client).level == DiagnosticStatus.ERROR, 10.0), \
+        (client.diagnostic_values(), fake_node.log())
+    status = _diagnostic_status(client)
+    assert 'SIGKILL' in status.message and 'last voltage' in status.message, status.message
+    assert fake_node.alive()  # the node stays up to report; nothing drives any more
+    count = client.count()
+    n = len(client.diagnostics)
+    assert testing.wait_for(lambda: len(client.diagnostics) >= n + 2, 10.0)
+    assert client.count() == count, 'joint states after the loop died'
+    assert 'Traceback' not in fake_node.log()
+
+
+def _stopped_node(client, tmp_path, extra=None):
+    report = tmp_path / 'loop_report.json'
+    proc = testing.NodeProcess()
+    params = {'rate_hz': 200.0, 'seed': 1, 'loop_report_file': str(report)}
+    params.update(extra or {})
+    proc.start('fivebar_daq', NODE, params=params)
+    ok = testing.wait_for(lambda: client.count() > 0 or not proc.alive(), START_TIMEOUT)
+    assert ok and client.count() > 0, proc.log()
+    return proc, report
+
+
+def test_node_killed_the_loop_zeroes_within_the_heartbeat_timeout(client, tmp_path):
+    client.stop_stream()
+    client.clear()
+    proc, report = _stopped_node(client, tmp_path)
+    with proc:
+        client.stream([0.03, -0.03])
+        assert effort_is(client, [0.03, -0.03]), proc.log()
+        pid = _loop_pid(client, proc)
+        t_kill = time.monotonic()
+        os.killpg(proc.pid, signal.SIGKILL)  # the node's group: not the loop's
+        assert testing.wait_for(report.exists, 10.0), proc.log()
+        result = json.loads(report.read_text())
+        assert not os.path.exists(f'/proc/{pid}') or testing.wait_for(
+            lambda: not os.path.exists(f'/proc/{pid}/cmdline') or
+            open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()[0] == 'Z', 5.0)
+    client.stop_stream()
+    assert result['state'] == 'stopped' and 'parent process' in result['reason'], result
+    assert result['outputs_safe'] and not result['enabled'], result
+    assert result['output_volts'] == [0.0, 0.0], result
+    # zeroed well within heartbeat_timeout (0.2 s): the loop checks its parent every cycle
+    assert 0.0 < result['t_safe'] - t_kill < 0.2, result['t_safe'] - t_kill
+
+
+def test_node_stopped_the_heartbeat_zeroes_and_the_samples_are_kept(client, tmp_path):
+    client.stop_stream()
+    client.clear()
+    proc, _ = _stopped_node(client, tmp_path)
+    with proc:
+        client.stream([0.03, -0.03])
+        assert effort_is(client, [0.03, -0.03]), proc.log()
+        t_stop = time.time()
+        os.kill(proc.pid, signal.SIGSTOP)  # the node hangs; the loop runs on
+        try:
+            time.sleep(0.5)  # the stimulus: a 0.5 s hang (2.5 heartbeat timeouts)
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        t_cont = time.time()
+        # the node drains what the loop recorded meanwhile: zero effort once the heartbeat
+        # (0.2 s) expired, then the stream's torque again (a command newer than the recovery)
+        assert testing.wait_for(
+            lambda: client.diagnostic_values().get('heartbeat_expiries') == '1', 10.0), \
+            client.diagnostic_values()
+        assert effort_is(client, [0.03, -0.03]), proc.log()
+        during = [m for m in client.since(0.0)
+                  if t_stop + 0.25 <= m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                  <= t_cont - 0.01]
+        assert len(during) >= 20, len(during)  # 200 Hz over ~0.24 s, none lost
+        assert all(list(m.effort) == [0.0, 0.0] for m in during)
+        assert proc.stop(signal.SIGTERM) == 0, proc.log()
+        assert OUTPUTS_SAFE in proc.log()
+    client.stop_stream()
