@@ -144,6 +144,8 @@ def main(argv=None):
     parser.add_argument('--priority', type=int, default=50,
                         help='realtime_priority (SCHED_FIFO), 0: none')
     parser.add_argument('--cpu', type=int, default=-1, help='pin the loop to this CPU')
+    parser.add_argument('--commands', action='store_true',
+                        help='an effort command stream at the loop rate (the default)')
     parser.add_argument('--no-commands', action='store_true',
                         help='no effort command stream')
     parser.add_argument('--events-executor', action='store_true',
