@@ -6,15 +6,37 @@ The DAQ lifecycle node of the rig, with an NI-DAQmx or a simulated backend.
 (`SimulatedHardware`). Topics, services, parameters, lifecycle, watchdog and safety are the same,
 so a controller cannot tell them apart.
 
+The I/O cycle (``io_process: true``, the default) runs in a real-time process of its own
+(:mod:`fivebar_daq.rt_loop`, started with ``spawn``, no rclpy in it) that owns the backend:
+read the encoders -> velocity -> the latest command (or an in-loop law) -> watchdog, heartbeat,
+e-stop, drive -> torque limit -> write, on absolute deadlines with the ``wait_strategy``
+(``sleep_spin`` with ``spin_us``, or ``busy``), SCHED_FIFO ``realtime_priority`` where granted,
+optionally pinned to ``cpu``. The node talks to it only through shared memory
+(:class:`~fivebar_daq.loop_client.LoopClient`): a ring of samples that a drain thread of the
+node publishes as /joint_states as soon as each is written (every sample, or every n-th with
+``publish_rate_hz``; none is lost at 1 kHz), latest-value mailboxes for commands, e-stop,
+drive, the torque limit, the simulated hand's force and an in-loop law's parameters, and a
+heartbeat the executor pets: if the node dies or hangs for ``heartbeat_timeout`` the loop
+writes 0 V and drops enable by itself. If the loop process dies, the node logs it, reports it
+in /diagnostics (ERROR) and goes through error processing to unconfigured (on the rig a
+SIGKILLed loop leaves the DAQ holding its last voltage: the hardware watchdog is issue #12's).
+``io_process: false`` keeps the older I/O thread in the node process (`IoCore` on an
+`IoThread`; shares the GIL with the executor), for tests with an in-process backend and
+``set_controller``.
+
 Lifecycle (like a ros2_control hardware component):
 
 - configure: take the (already validated) parameters, create the backend, ``configure()`` it
-  (create the tasks). A `HardwareError` (e.g. no NI-DAQmx driver) logs ONE line and fails.
-- activate: ``start()``, 0 V on both outputs, enable high (unless e-stopped), start the I/O thread.
-- deactivate: stop the I/O thread, 0 V, enable low; publish a last /joint_states with the applied
-  (zero) effort.
-- cleanup / shutdown: as deactivate, then close every task.
-- error processing (after any exception in a transition, a callback or the I/O thread): 0 V,
+  (create the tasks; in process mode: start the loop process, which does so, writes 0 V and
+  holds enable low). A failure (e.g. no NI-DAQmx driver) logs ONE line and fails.
+- activate: 0 V on both outputs, enable high (unless e-stopped), start driving (the I/O thread;
+  in process mode the loop's drive flag, confirmed by a sample).
+- deactivate: 0 V, enable low (thread: stop the I/O thread and publish a last /joint_states
+  with the applied, zero, effort; process: the loop keeps reading and publishing, as an
+  inactive ros2_control component, every effort 0).
+- cleanup / shutdown: as deactivate, then close every task (process: stop the loop process,
+  which safe-stops, and publish its last sample).
+- error processing (after any exception in a transition, a callback or the I/O loop): 0 V,
   enable low, close; the node ends up unconfigured.
 
 Executor: rclpy's SingleThreadedExecutor by default. ``events_executor: true`` selects the
@@ -37,11 +59,9 @@ configure, so it is refused while the node is configured. The node publishes its
 exits with status 1 after the one-line error: ``daq_node`` on a machine without the driver says
 so and names fake_hardware_node.
 
-I/O: a `threading.Thread` runs `IoCore` on absolute monotonic deadlines at ``rate_hz``; each
-cycle reads the encoders (the /joint_states stamp is the ROS time taken right before the read),
-filters the finite-difference velocity, takes the latest valid command from a lock-protected
-slot, applies ``torque_limit``, writes the torques and publishes /joint_states (effort = torque
-actually applied). It never waits on ROS callbacks.
+/joint_states: stamp = the system time taken right before the encoder read, position,
+filtered finite-difference velocity, effort = the torque actually applied. The I/O cycle
+never waits on ROS callbacks.
 
 Commands (/fivebar/effort_command, sensor_msgs/JointState, ``name`` + ``effort`` in N·m): names
 in any order; unknown or missing names, len(name) != len(effort), NaN/inf are rejected with a
