@@ -7,7 +7,8 @@ and the controller as ``plant.*`` too (the device model of its feed-forward and 
 check), so the same names, defaults and ranges hold everywhere. The reasoning behind the
 defaults is in the fivebar_daq package README.
 
-``gravity_direction`` [0, 0] means no gravity (the rig lies flat).
+``gravity_direction`` [0, 0] means no gravity (the rig lies flat). ``max_external_force``
+bounds the simulated hand (a person pushes a handle with tens of newtons, not 10^4 N).
 """
 
 from fivebar_parameters.spec import Param, Spec
@@ -59,16 +60,25 @@ PLANT_SPEC = Spec((
     Param('stop_stiffness', 50.0, 'joint-limit stop stiffness', unit='N·m/rad', min=0.0,
           max=1e4),
     Param('stop_damping', 0.1, 'joint-limit stop damping', unit='N·m·s/rad', min=0.0, max=100.0),
-    Param('elbow_clearance', 0.02, 'elbow distance kept above |l2 - l3| + this', unit='m',
-          min=0.0, max=0.1),
-    Param('stretch_margin', 0.002, 'elbow distance kept below l2 + l3 - this', unit='m',
-          min=0.0, max=0.1),
+    Param('stop_travel', 0.05, 'how far a joint presses into its soft stop before the rigid '
+          'end stop', unit='rad', min=1e-3, max=0.5),
+    Param('stop_restitution', 0.0, 'coefficient of restitution of the rigid end stops (joint '
+          'limits + stop_travel, elbow distance at half the clearance and margin); 0: plastic, '
+          '1: elastic', min=0.0, max=1.0),
+    Param('elbow_clearance', 0.02, 'elbow distance kept above |l2 - l3| + this (soft guard; '
+          'rigid stop at half of it)', unit='m', min=1e-4, max=0.1),
+    Param('stretch_margin', 0.002, 'elbow distance kept below l2 + l3 - this (soft guard; rigid '
+          'stop at half of it)', unit='m', min=1e-4, max=0.1),
     Param('elbow_stop_stiffness', 3000.0, 'elbow guard stiffness', unit='N/m', min=0.0,
           max=1e6),
     Param('elbow_stop_damping', 8.0, 'elbow guard damping', unit='N·s/m', min=0.0, max=1e3),
-    Param('min_distal_sine', 0.02, 'floor of |sin(psi3 - psi2)| in the velocity ratios',
+    Param('min_distal_sine', 0.02, 'floor of |sin(psi3 - psi2)| in the velocity ratios (last '
+          'resort of inspection calls: the rigid elbow stops keep the plant above it)',
           min=1e-4, max=0.99),
     Param('substep_hz', 4000.0, 'fixed physics rate', unit='Hz', min=2000.0, max=100000.0),
+    Param('max_external_force', 50.0, 'largest force of the simulated hand on the end effector '
+          '(magnitude; the plant saturates at it, fake_hardware_node refuses a message beyond '
+          'it)', unit='N', min=0.0, max=1e4),
     Param('torque_noise', 0.0, 'std of a Gaussian disturbance torque per joint and substep',
           unit='N·m', min=0.0, max=1.0),
 ), checks=(_friction_check, _direction_check))

@@ -68,6 +68,22 @@ import numpy as np
 from .params import PLANT_SPEC
 
 
+#: A joint moves at most this far in one substep (rad): the speed cap, 200 rad/s at 4 kHz,
+#: far above what the rig's motors reach in its workspace; it keeps the state finite under
+#: any input the plant accepts, and only ever removes kinetic energy.
+MAX_STEP_ANGLE = 0.05
+
+#: Largest motor torque the plant accepts (N·m); the rig's clamp is about 0.1 N·m.
+MAX_TORQUE = 1e3
+
+
+def _distal_sine(l2, l3, d):
+    """Return |sin(ψ3 − ψ2)| of the triangle A, B, E with |AB| = d: d·h / (l2·l3)."""
+    along = (l2 * l2 - l3 * l3 + d * d) / (2.0 * d)
+    h2 = l2 * l2 - along * along
+    return d * math.sqrt(h2) / (l2 * l3) if h2 > 0.0 else 0.0
+
+
 class PlantError(RuntimeError):
     """The simulation reached a state it cannot continue from (should not happen)."""
 
@@ -100,10 +116,16 @@ class PlantParams:
       each other); stretch_margin (m): |AB| is kept below l2 + l3 − stretch_margin (distal
       links not fully stretched); elbow_stop_stiffness (N/m), elbow_stop_damping (N·s/m): the
       spring-damper doing both;
-      min_distal_sine: floor of |sin(ψ3 − ψ2)| in the velocity ratios (last-resort guard).
-    Integration and disturbance:
-      substep_hz (Hz, >= 2000): fixed physics rate; torque_noise (N·m): standard deviation of
-      a Gaussian disturbance torque drawn per joint and substep (seeded; default 0).
+      stop_travel (rad): how far past a joint limit the soft stop yields before the rigid end
+      stop; stop_restitution (0..1): coefficient of restitution of the rigid stops (joint
+      limits + stop_travel, and |AB| at half the clearance and margin); min_distal_sine: floor
+      of |sin(ψ3 − ψ2)| in the velocity ratios (last resort of the inspection calls: between
+      the rigid elbow stops |sin(ψ3 − ψ2)| stays above it, checked on construction).
+    Inputs, integration and disturbance:
+      max_external_force (N): the simulated hand's largest force (a larger one is saturated
+      to this magnitude); substep_hz (Hz, >= 2000): fixed physics rate; torque_noise (N·m):
+      standard deviation of a Gaussian disturbance torque drawn per joint and substep (seeded;
+      default 0).
     """
 
     link_mass: Tuple[float, float, float, float] = (0.012, 0.008, 0.008, 0.012)
@@ -119,12 +141,15 @@ class PlantParams:
     gravity: float = 9.81
     stop_stiffness: float = 50.0
     stop_damping: float = 0.1
+    stop_travel: float = 0.05
+    stop_restitution: float = 0.0
     elbow_clearance: float = 0.02
     stretch_margin: float = 0.002
     elbow_stop_stiffness: float = 3000.0
     elbow_stop_damping: float = 8.0
     min_distal_sine: float = 0.02
     substep_hz: float = 4000.0
+    max_external_force: float = 50.0
     torque_noise: float = 0.0
 
     def __post_init__(self):
@@ -259,13 +284,31 @@ class FiveBarPlant:
             raise ValueError(f'PlantParams.elbow_clearance = {p.elbow_clearance} m and '
                              f'stretch_margin = {p.stretch_margin} m leave no admissible elbow '
                              'distance for this geometry')
+        # the rigid end stops: joint limits + stop_travel, |AB| at half the clearance/margin
+        travel = p.stop_travel
+        self._hard = (g.theta1_min - travel, g.theta1_max + travel,
+                      g.theta2_min - travel, g.theta2_max + travel,
+                      abs(g.l2 - g.l3) + 0.5 * p.elbow_clearance,
+                      g.l2 + g.l3 - 0.5 * p.stretch_margin)
+        for which, d in (('elbow_clearance', self._hard[4]), ('stretch_margin', self._hard[5])):
+            sine = _distal_sine(g.l2, g.l3, d)
+            if sine < p.min_distal_sine:
+                raise ValueError(
+                    f'PlantParams.{which} = {getattr(p, which)} m puts the rigid elbow stop '
+                    f'where |sin(psi3 - psi2)| = {sine:.4g} < min_distal_sine = '
+                    f'{p.min_distal_sine}: the floor would act inside the admissible postures '
+                    '(not conservative); use a larger one or a smaller min_distal_sine')
+        #: largest joint speed (rad/s): MAX_STEP_ANGLE per substep
+        self.max_speed = MAX_STEP_ANGLE * p.substep_hz
+        self.impacts = 0
         self._hz = p.substep_hz
         self._dt = 1.0 / p.substep_hz
         self._rng = random.Random(seed)
         self._seed = seed
         self._tau = (0.0, 0.0)
         self._force = (0.0, 0.0)
-        self._dyn = self._make_dynamics()
+        self._dyn = self._make_dynamics(h=self._dt)  # the integrator's (implicit stops)
+        self._dyn_explicit = self._make_dynamics()
         self._dyn_bare = self._make_dynamics(gravity=False, stops=False)
         self._dyn_gravity = self._make_dynamics(gravity=True, stops=False)
         self.reset()
@@ -319,17 +362,34 @@ class FiveBarPlant:
             self._rng = random.Random(seed)
 
     def set_torque(self, torque) -> None:
-        """Hold motor torques ``torque`` (2,) N·m from now on; non-finite → ValueError."""
-        self._tau = _finite_pair('torque', torque)
+        """
+        Hold motor torques ``torque`` (2,) N·m from now on.
+
+        Non-finite, or beyond ±MAX_TORQUE (no motor of the rig's size; the rig's clamp is
+        about 0.1 N·m) → ValueError, nothing changes.
+        """
+        t1, t2 = _finite_pair('torque', torque)
+        if abs(t1) > MAX_TORQUE or abs(t2) > MAX_TORQUE:
+            raise ValueError(f'torque ({t1:.6g}, {t2:.6g}) N·m is beyond ±{MAX_TORQUE:g} N·m')
+        self._tau = (t1, t2)
 
     def set_external_force(self, fx: float, fy: float = None) -> None:
         """
         Hold an end-effector force (fx, fy) N in the base frame; non-finite → ValueError.
 
-        Accepts ``set_external_force(fx, fy)`` or ``set_external_force((fx, fy))``.
+        Accepts ``set_external_force(fx, fy)`` or ``set_external_force((fx, fy))``. A force
+        larger than ``params.max_external_force`` is saturated to that magnitude (same
+        direction): the simulated hand cannot push harder (fake_hardware_node refuses such a
+        message before it gets here). `external_force` returns what is applied.
         """
         value = fx if fy is None else (fx, fy)
-        self._force = _finite_pair('external force', value)
+        fx, fy = _finite_pair('external force', value)
+        most = self.params.max_external_force
+        size = math.hypot(fx, fy)
+        if size > most:
+            scale = most / size
+            fx, fy = fx * scale, fy * scale
+        self._force = (fx, fy)
 
     # ------------------------------------------------------------------ integration
     def advance(self, duration: float) -> int:
@@ -364,8 +424,16 @@ class FiveBarPlant:
         gauss = self._rng.gauss
         dyn = self._dyn
         resolve = _friction_step
+        lo1, hi1, lo2, hi2, dlo, dhi = self._hard
+        cap = self.max_speed
+        p1, p2 = q1, q2
         for _ in range(n):
-            m11, m12, m22, f1, f2 = dyn(q1, q2, v1, v2, fx, fy)
+            m11, m12, m22, f1, f2, d = dyn(q1, q2, v1, v2, fx, fy)
+            if not (lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and dlo <= d <= dhi):
+                # past a rigid end stop: back onto it, and the impact (restitution <= 1)
+                q1, q2, v1, v2 = self._end_stops(q1, q2, v1, v2, p1, p2)
+                m11, m12, m22, f1, f2, d = dyn(q1, q2, v1, v2, fx, fy)
+            p1, p2 = q1, q2
             f1 += tau1 - b1 * v1
             f2 += tau2 - b2 * v2
             if noise:
@@ -391,20 +459,132 @@ class FiveBarPlant:
             else:
                 v1, v2 = resolve(m11, m12, m22, k / dt, f1, f2, v1, v2, n1, n2, dt,
                                  fc1, fc2, fs1, fs2, vth)
+            if not (-cap <= v1 <= cap and -cap <= v2 <= cap):
+                # speed cap (scales both: the kinetic energy only drops)
+                top = max(abs(v1), abs(v2))
+                if not top < math.inf:
+                    raise PlantError(f'the simulation diverged at q = ({q1}, {q2})')
+                v1 *= cap / top
+                v2 *= cap / top
             q1 += dt * v1
             q2 += dt * v2
         if not (math.isfinite(q1) and math.isfinite(q2)
                 and math.isfinite(v1) and math.isfinite(v2)):
             raise PlantError('the simulation diverged (non-finite state)')
+        if n and not (lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2
+                      and dlo <= self.chain(q1, q2)[8] <= dhi):
+            q1, q2, v1, v2 = self._end_stops(q1, q2, v1, v2, p1, p2)
         self._q1, self._q2, self._v1, self._v2 = q1, q2, v1, v2
         self._steps += n
 
-    # ------------------------------------------------------------------ the model
-    def _make_dynamics(self, gravity=True, stops=True):
+    def _end_stops(self, q1, q2, v1, v2, p1, p2):
         """
-        Return the model function f(q1, q2, v1, v2, fx, fy) → (M11, M12, M22, f1, f2).
+        Return the state (q1, q2, v1, v2) put back onto the rigid end stops it went past.
 
-        f = −C(q, q̇) q̇ − g(q) + τ_stops + Jᵀ F, so that M q̈ = f + τ − τ_friction. Built as a
+        Positions: each joint clamped to its limit ± ``stop_travel``, |AB| brought back to its
+        bound by Newton steps along ∇|AB| (alternating, a few rounds; if that does not settle,
+        the last admissible posture ``(p1, p2)``). Velocities: for every stop in contact that
+        the motion leaves through, the impulse along its normal n in the metric of M at the
+        corrected posture, v ← v − (1 + e)(n·v)/(nᵀM⁻¹n) M⁻¹n with e = ``stop_restitution``
+        ≤ 1, which never adds kinetic energy (e = 1 keeps it, e = 0 takes all of the normal
+        part); several stops in contact are resolved in turns, and a motion that still leaves
+        after that is stopped. Last, the speed is scaled down where the corrected state would
+        hold more energy (kinetic + potential) than the one that went past the stop: moving the
+        posture changes M(q) and the potential, and a stop must never add energy.
+        """
+        lo1, hi1, lo2, hi2, dlo, dhi = self._hard
+        before = self.kinetic_energy((q1, q2), (v1, v2)) + self.potential_energy((q1, q2))
+        q_in = (q1, q2, v1, v2)
+        d, _, _ = self._elbow_distance(q1, q2)
+        # the stops the posture went past (their normals point out of the admissible set)
+        past = (-1.0 if q1 < lo1 else 1.0 if q1 > hi1 else 0.0,
+                -1.0 if q2 < lo2 else 1.0 if q2 > hi2 else 0.0,
+                -1.0 if d < dlo else 1.0 if d > dhi else 0.0)
+        tol = 1e-12
+        settled = False
+        for _ in range(8):
+            q1 = lo1 if q1 < lo1 else hi1 if q1 > hi1 else q1
+            q2 = lo2 if q2 < lo2 else hi2 if q2 > hi2 else q2
+            d, g1, g2 = self._elbow_distance(q1, q2)
+            if dlo - tol <= d <= dhi + tol:
+                settled = True
+                break
+            norm = g1 * g1 + g2 * g2
+            if not norm > 1e-18:
+                break
+            step = (d - (dhi if d > dhi else dlo)) / norm
+            q1 -= step * g1
+            q2 -= step * g2
+        if not settled:
+            q1, q2 = p1, p2
+        d, g1, g2 = self._elbow_distance(q1, q2)
+        normals = []
+        if past[0]:
+            normals.append((past[0], 0.0))
+        if past[1]:
+            normals.append((0.0, past[1]))
+        if past[2]:
+            normals.append((past[2] * g1, past[2] * g2))
+        if not normals:
+            return q1, q2, v1, v2
+        self.impacts += 1
+        m11, m12, m22, _, _, _ = self._dyn_bare(q1, q2, 0.0, 0.0, 0.0, 0.0)
+        det = m11 * m22 - m12 * m12
+        e = self.params.stop_restitution
+        for _ in range(4 * len(normals)):
+            leaving = False
+            for n1, n2 in normals:
+                vn = n1 * v1 + n2 * v2
+                if vn <= 0.0:
+                    continue
+                leaving = True
+                w1 = (m22 * n1 - m12 * n2) / det  # M⁻¹ n
+                w2 = (m11 * n2 - m12 * n1) / det
+                k = (1.0 + e) * vn / (n1 * w1 + n2 * w2)
+                v1 -= k * w1
+                v2 -= k * w2
+            if not leaving:
+                break
+        else:
+            if any(n1 * v1 + n2 * v2 > 1e-12 * (abs(v1) + abs(v2)) for n1, n2 in normals):
+                v1 = v2 = 0.0
+        # Moving the posture back changes M(q) and the potential: the stop must still not
+        # add energy, so the speed is scaled down where the corrected state would hold more
+        # than the state that went past the stop (and to the speed cap).
+        kinetic = 0.5 * (m11 * v1 * v1 + 2.0 * m12 * v1 * v2 + m22 * v2 * v2)
+        room = before - self.potential_energy((q1, q2))
+        scale = 1.0
+        if kinetic > room:
+            scale = math.sqrt(room / kinetic) if room > 0.0 else 0.0
+        top = max(abs(v1), abs(v2)) * scale
+        if top > self.max_speed:
+            scale *= self.max_speed / top
+        if not math.isfinite(before):
+            q1, q2, v1, v2 = q_in
+            raise PlantError(f'the simulation diverged at q = ({q1}, {q2})')
+        return q1, q2, v1 * scale, v2 * scale
+
+    def _elbow_distance(self, q1, q2):
+        """Return |AB| (m) and its gradient ∂|AB|/∂(θ1, θ2) (m/rad) at (q1, q2)."""
+        l0, l1, _, _, l4 = self._l
+        c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
+        wx = l0 + l4 * c2 - l1 * c1
+        wy = l4 * s2 - l1 * s1
+        d = math.hypot(wx, wy)
+        if not d > 0.0:
+            return 0.0, 0.0, 0.0
+        return (d, -l1 * (c1 * wy - s1 * wx) / d, l4 * (c2 * wy - s2 * wx) / d)
+
+    # ------------------------------------------------------------------ the model
+    def _make_dynamics(self, gravity=True, stops=True, h=0.0):
+        """
+        Return the model function f(q1, q2, v1, v2, fx, fy) → (M11, M12, M22, f1, f2, d).
+
+        f = −C(q, q̇) q̇ − g(q) + τ_stops + Jᵀ F, so that M q̈ = f + τ − τ_friction; d = |AB|
+        (for the rigid elbow stops). With ``h`` (the substep, the integrator's form) the
+        spring-dampers of the stops and the guard enter implicitly: M + h·C_s + h²·K_s and
+        f − (C_s + h·K_s) q̇, so that one step (M q̇' = M q̇ + h f) applies them at the end of
+        the step. Built as a
         closure over plain-float constants (the hot loop of the plant); ``gravity`` and
         ``stops`` False leave gravity, or the stops and guards, out (for inspection).
         """
@@ -436,6 +616,11 @@ class FiveBarPlant:
         cs = p.stop_damping
         ke = p.elbow_stop_stiffness
         ce = p.elbow_stop_damping
+        h = float(h)
+        hk = cs + h * ks  # implicit form: damping plus h × stiffness
+        hm = h * cs + h * h * ks  # and its share of the effective mass
+        hke = ce + h * ke
+        hme = h * ce + h * h * ke
 
         def dynamics(q1, q2, v1, v2, fx, fy):
             # the loop closure (fivebar_kinematics.kinematics.make_chain, with the plant's
@@ -483,16 +668,29 @@ class FiveBarPlant:
                 gn3 = (u3x * gy - u3y * gx) * s3_
                 f1 += g1n * (c1 * gy - s1 * gx) + gn2 * a21 + gn3 * a31
                 f2 += g4n * (c4 * gy - s4 * gx) + gn2 * a22 + gn3 * a32
-            # joint-limit stops (push only)
-            if q1 < lo1:
-                f1 += max(0.0, ks * (lo1 - q1) - cs * v1)
-            elif q1 > hi1:
-                f1 += min(0.0, -ks * (q1 - hi1) - cs * v1)
-            if q2 < lo2:
-                f2 += max(0.0, ks * (lo2 - q2) - cs * v2)
-            elif q2 > hi2:
-                f2 += min(0.0, -ks * (q2 - hi2) - cs * v2)
-            # elbow-distance guard (push only), d|AB|/dq = (−l1 w·n1, l4 w·n4)/d
+            # joint-limit stops (push only): spring k·x and damper c·v while they push; in the
+            # integrator's form (h > 0) taken at the end of the substep (backward Euler:
+            # f − (c + h k) v and M + (h c + h² k) on that joint), which cannot add energy
+            # however stiff the stop is
+            if q1 < lo1 or q1 > hi1:
+                x = (lo1 - q1) if q1 < lo1 else (hi1 - q1)
+                push = ks * x - cs * v1
+                if (push > 0.0) == (x > 0.0) and push:
+                    if h:
+                        f1 += ks * x - hk * v1
+                        m11 += hm
+                    else:
+                        f1 += push
+            if q2 < lo2 or q2 > hi2:
+                x = (lo2 - q2) if q2 < lo2 else (hi2 - q2)
+                push = ks * x - cs * v2
+                if (push > 0.0) == (x > 0.0) and push:
+                    if h:
+                        f2 += ks * x - hk * v2
+                        m22 += hm
+                    else:
+                        f2 += push
+            # elbow-distance guard (push only, the same), d|AB|/dq = (−l1 w·n1, l4 w·n4)/d
             if d < dlo or d > dhi:
                 wx = bx - ax
                 wy = by - ay
@@ -500,13 +698,17 @@ class FiveBarPlant:
                 e1 = -l1 * (c1 * wy - s1 * wx) * inv_d
                 e2 = l4 * (c4 * wy - s4 * wx) * inv_d
                 ddot = e1 * v1 + e2 * v2
-                if d < dlo:
-                    push = max(0.0, ke * (dlo - d) - ce * ddot)
-                else:
-                    push = min(0.0, -ke * (d - dhi) - ce * ddot)
-                f1 += push * e1
-                f2 += push * e2
-            return m11, m12, m22, f1, f2
+                x = (dlo - d) if d < dlo else (dhi - d)
+                push = ke * x - ce * ddot
+                if (push > 0.0) == (x > 0.0) and push:
+                    if h:
+                        push = ke * x - hke * ddot
+                        m11 += hme * e1 * e1
+                        m12 += hme * e1 * e2
+                        m22 += hme * e2 * e2
+                    f1 += push * e1
+                    f2 += push * e2
+            return m11, m12, m22, f1, f2, d
 
         return dynamics
 
@@ -519,14 +721,14 @@ class FiveBarPlant:
     def mass_matrix(self, q=None) -> np.ndarray:
         """Return M(q) (2, 2) in kg·m² (default: the current posture)."""
         q1, q2 = self._q_or_state(q)
-        m11, m12, m22, _, _ = self._dyn_bare(q1, q2, 0.0, 0.0, 0.0, 0.0)
+        m11, m12, m22, _, _, _ = self._dyn_bare(q1, q2, 0.0, 0.0, 0.0, 0.0)
         return np.array(((m11, m12), (m12, m22)))
 
     def coriolis(self, q=None, qd=None) -> np.ndarray:
         """Return the Coriolis/centripetal torque vector C(q, q̇) q̇ (2,) in N·m."""
         q1, q2 = self._q_or_state(q)
         v1, v2 = (self._v1, self._v2) if qd is None else _finite_pair('qd', qd)
-        _, _, _, h1, h2 = self._dyn_bare(q1, q2, v1, v2, 0.0, 0.0)
+        _, _, _, h1, h2, _ = self._dyn_bare(q1, q2, v1, v2, 0.0, 0.0)
         return -np.array((h1, h2))
 
     def gravity_torque(self, q=None) -> np.ndarray:
@@ -534,7 +736,7 @@ class FiveBarPlant:
         q1, q2 = self._q_or_state(q)
         if not self._gravity_on:
             return np.zeros(2)
-        _, _, _, f1, f2 = self._dyn_gravity(q1, q2, 0.0, 0.0, 0.0, 0.0)
+        _, _, _, f1, f2, _ = self._dyn_gravity(q1, q2, 0.0, 0.0, 0.0, 0.0)
         return -np.array((f1, f2))
 
     def acceleration(self, q=None, qd=None, torque=(0.0, 0.0), force=(0.0, 0.0)) -> np.ndarray:
@@ -548,7 +750,7 @@ class FiveBarPlant:
         v1, v2 = (self._v1, self._v2) if qd is None else _finite_pair('qd', qd)
         t1, t2 = _finite_pair('torque', torque)
         fx, fy = _finite_pair('force', force)
-        m11, m12, m22, f1, f2 = self._dyn(q1, q2, v1, v2, fx, fy)
+        m11, m12, m22, f1, f2, _ = self._dyn_explicit(q1, q2, v1, v2, fx, fy)
         f1 += t1
         f2 += t2
         det = m11 * m22 - m12 * m12
@@ -570,7 +772,7 @@ class FiveBarPlant:
         """Return ½ q̇ᵀ M(q) q̇ (J)."""
         q1, q2 = self._q_or_state(q)
         v1, v2 = (self._v1, self._v2) if qd is None else _finite_pair('qd', qd)
-        m11, m12, m22, _, _ = self._dyn_bare(q1, q2, 0.0, 0.0, 0.0, 0.0)
+        m11, m12, m22, _, _, _ = self._dyn_bare(q1, q2, 0.0, 0.0, 0.0, 0.0)
         return 0.5 * (m11 * v1 * v1 + 2.0 * m12 * v1 * v2 + m22 * v2 * v2)
 
     def potential_energy(self, q=None) -> float:

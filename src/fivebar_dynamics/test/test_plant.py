@@ -496,7 +496,10 @@ def study():
 def test_gain_study_kd0_oscillates(study):
     kd0 = study['kd=0'][1]
     kd5 = study['kd=0.005'][1]
-    assert kd0['overshoot'] > 0.3
+    # the kd = 0 swing past the step target (|AB| = 0.226 m) runs into the stretch guard and its
+    # rigid stop (|AB| = 0.239 m, reachable inside the joint limits: up to 0.24 m at θ1 = 180°,
+    # θ2 = 0°); before the stop it went on through the stretched posture (overshoot 0.67)
+    assert kd0['overshoot'] > 0.25
     assert kd0['overshoot'] > kd5['overshoot'] + 0.2
     assert kd0['crossings'] >= 4  # several swings through the 2 % band around the target
     assert kd5['crossings'] <= 2
@@ -532,3 +535,125 @@ def test_gain_study_thesis_gains_settle_below_half_a_millimetre(study):
     late = t >= 15.0
     assert thesis['ee'][late].max() < 0.5e-3
     assert thesis['settle'] < 20.0
+
+
+# --------------------------------------------------------------------------- end stops, limits
+
+STRETCHED = (math.pi, 0.0)  # θ1 = 180°, θ2 = 0°: all four links on the x axis, |AB| = 0.24 m
+CONSERVATIVE_STOPS = dict(stop_damping=0.0, elbow_stop_damping=0.0, stop_restitution=1.0)
+
+
+def _elbow_distance(plant, q):
+    a, b = plant.kinematics.elbows(np.asarray(q, dtype=float))
+    return float(np.hypot(*(b - a)))
+
+
+def _energy_gain(params, q0, qd0, duration=0.6):
+    """Run unforced; return (largest gain of E over E(0) / energy scale, largest |AB|)."""
+    plant = FiveBarPlant(PlantParams(**FRICTIONLESS, **params))
+    plant.reset(q0, qd0)
+    e0 = plant.energy()
+    scale = plant.kinetic_energy()
+    gain, reach = 0.0, 0.0
+    for _ in range(int(duration * plant.params.substep_hz)):
+        plant.step(1)
+        assert np.all(np.isfinite(plant.state.q)) and np.all(np.isfinite(plant.state.qd))
+        scale = max(scale, plant.kinetic_energy())  # a fall: the energy traded
+        gain = max(gain, plant.energy() - e0)
+        reach = max(reach, _elbow_distance(plant, plant.state.q))
+    return gain / scale, reach
+
+
+@pytest.mark.parametrize('stops', [{}, CONSERVATIVE_STOPS,
+                                   dict(CONSERVATIVE_STOPS, elbow_stop_stiffness=0.0)],
+                         ids=['default stops', 'undamped elastic stops', 'no elbow guard'])
+@pytest.mark.parametrize('start', [
+    ((2.6, 0.5), (2.0, -2.0)), ((2.6, 0.5), (10.0, -10.0)), ((2.6, 0.5), (30.0, -30.0)),
+    ((2.9, 0.4), (4.0, -8.0)),
+    ((2.8, 0.9), (0.0, 0.0), (0.0, -1.0)),  # falls: gravity pulls it into the posture
+    ((2.9, -0.2), (0.0, 0.0), (0.0, 1.0)),
+], ids=['coast 2 rad/s', 'coast 10 rad/s', 'coast 30 rad/s', 'coast skew', 'fall', 'fall up'])
+def test_coast_or_fall_into_the_stretched_posture_never_gains_energy(stops, start):
+    # The stretched posture lies inside the joint limits (|AB| reaches l0 + l1 + l4 = 0.24 m
+    # there, not 0.2304 m): the motion runs into the stretch guard and its rigid stop. Zero
+    # torque, no friction: the energy must not grow. The stops are integrated implicitly (a
+    # stiff spring cannot pump energy), the rigid stop's impulse has restitution <= 1 and
+    # never leaves more energy than it met, and the min_distal_sine floor never acts between
+    # the rigid stops; what is left is the semi-implicit Euler's O(dt) error of the smooth
+    # motion: at most 2.5 % of the energy in motion at the default 4 kHz, and 4x less at
+    # 16 kHz (first order: a model error would not shrink). Before: near the posture the floor
+    # made the model non-conservative; with the guard off a 5 rad/s coast gained 69 times its
+    # energy, a 30 rad/s one ran to NaN.
+    plant = FiveBarPlant()
+    assert plant.kinematics.within_limits(np.array(STRETCHED))
+    assert _elbow_distance(plant, STRETCHED) == pytest.approx(0.24, abs=1e-12)
+    guard = plant.geometry.l2 + plant.geometry.l3 - plant.params.stretch_margin
+    q0, qd0 = start[0], start[1]
+    params = dict(stops)
+    if len(start) > 2:
+        params['gravity_direction'] = start[2]
+    gain, reach = _energy_gain(dict(params, substep_hz=4000.0), q0, qd0)
+    assert reach > guard - 5e-4, 'it never came near the stretched posture'
+    assert gain < 0.025
+    fine, _ = _energy_gain(dict(params, substep_hz=16000.0), q0, qd0)
+    assert fine < 0.35 * gain + 1e-4
+
+
+@pytest.mark.parametrize('force', [1e3, 1e4])
+def test_a_huge_steady_force_keeps_the_plant_finite_inside_its_rigid_stops(force):
+    # 10^3..10^4 N at the end effector used to end in 'mass matrix not positive definite at
+    # q = (nan, nan)': the soft stops were overpowered and the state ran off
+    plant = FiveBarPlant(PlantParams(max_external_force=1e4))
+    g = plant.geometry
+    travel = plant.params.stop_travel
+    low = abs(g.l2 - g.l3) + 0.5 * plant.params.elbow_clearance
+    high = g.l2 + g.l3 - 0.5 * plant.params.stretch_margin
+    for angle in np.radians(np.arange(0.0, 360.0, 45.0)):
+        plant.reset()
+        plant.set_external_force(force * math.cos(angle), force * math.sin(angle))
+        assert np.hypot(*plant.external_force) == pytest.approx(force)
+        for _ in range(50):
+            plant.advance(0.005)
+            q, qd = plant.state.q, plant.state.qd
+            assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+            assert g.theta1_min - travel - 1e-9 <= q[0] <= g.theta1_max + travel + 1e-9
+            assert g.theta2_min - travel - 1e-9 <= q[1] <= g.theta2_max + travel + 1e-9
+            assert low - 1e-9 <= _elbow_distance(plant, q) <= high + 1e-9
+            assert np.abs(qd).max() <= plant.max_speed
+        assert plant.impacts > 0  # the rigid stops held it
+    # and the most torque the plant accepts, both signs
+    for sign in (1.0, -1.0):
+        plant.reset()
+        plant.set_torque((sign * 1e3, -sign * 1e3))
+        plant.advance(0.5)
+        assert np.all(np.isfinite(plant.state.q)) and np.all(np.isfinite(plant.state.qd))
+    with pytest.raises(ValueError, match='beyond'):
+        plant.set_torque((1e6, 0.0))
+
+
+def test_the_hand_force_saturates_at_max_external_force():
+    plant = FiveBarPlant()
+    assert plant.params.max_external_force == 50.0
+    plant.set_external_force(-60.0, 80.0)  # 100 N
+    np.testing.assert_allclose(plant.external_force, (-30.0, 40.0))
+    plant.set_external_force(3.0, -4.0)
+    np.testing.assert_allclose(plant.external_force, (3.0, -4.0))
+    with pytest.raises(ValueError):
+        PlantParams(max_external_force=1e5)
+
+
+def test_the_speed_cap_only_removes_kinetic_energy():
+    plant = FiveBarPlant(PlantParams(**FRICTIONLESS))
+    plant.reset(rig.HOME_ANGLES, (1e4, -3e3))
+    before = plant.energy()
+    assert plant.max_speed == pytest.approx(0.05 * plant.params.substep_hz)
+    plant.step(1)
+    assert np.abs(plant.state.qd).max() == pytest.approx(plant.max_speed)
+    assert plant.energy() < before
+
+
+def test_rigid_elbow_stop_must_keep_the_distal_sine_above_its_floor():
+    # the floor on |sin(ψ3 − ψ2)| is not conservative: it must never act between the stops
+    with pytest.raises(ValueError, match='min_distal_sine'):
+        FiveBarPlant(PlantParams(stretch_margin=1e-4, min_distal_sine=0.1))
+    FiveBarPlant(PlantParams(stretch_margin=1e-4, min_distal_sine=0.02))

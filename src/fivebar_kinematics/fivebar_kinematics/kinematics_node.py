@@ -20,7 +20,9 @@ with ``success: false`` and the reason; no request can bring the node down.
 Topics: subscribes ``/joint_states`` (``theta1``, ``theta2`` found by name, any order), publishes
 ``/fivebar/end_effector`` (PointStamped) and, when the joint state carries velocities,
 ``/fivebar/end_effector_velocity`` (TwistStamped, linear x/y = J·θ̇), both stamped with the
-joint state's stamp. Malformed joint states are dropped with a throttled warning.
+joint state's stamp. Malformed joint states are dropped with a throttled warning of one bounded
+line; one with an array longer than ``MAX_JOINT_MESSAGE_LENGTH`` (16) is refused by its length
+before any element is converted (:mod:`fivebar_kinematics.joint_state`).
 """
 
 import sys
@@ -45,6 +47,8 @@ from sensor_msgs.msg import JointState
 #: Everything the node declares: the rig's geometry and its own parameters.
 NODE_SPEC = GEOMETRY_SPEC + KINEMATICS_NODE_SPEC
 WARN_THROTTLE_S = 5.0
+#: Longest reason in a warning about a dropped joint state (the log line stays one line).
+MAX_REASON_CHARS = 240
 #: Below this |sin| of the angle between the distal links J does not exist (exact singularity).
 SINGULAR_EPS = 1e-9
 
@@ -162,13 +166,11 @@ class KinematicsNode(Node):
     def _on_joint_state(self, msg):
         """Publish the end-effector position (and velocity) for one joint state."""
         try:
+            # refused by its length first (MAX_JOINT_MESSAGE_LENGTH), before any conversion
             theta, theta_dot = parse_joint_state(msg.name, msg.position, msg.velocity)
             position = end_effector_position(self.kinematics, theta)
-        except ValueError as exc:
-            self._warn_ignored(exc)
-            return
         except Exception as exc:  # noqa: B902  (a message must never bring the node down)
-            self._warn_ignored(f'{type(exc).__name__}: {exc}')
+            self._warn_ignored(exc)
             return
         point = PointStamped()
         point.header.stamp = msg.header.stamp
@@ -190,9 +192,9 @@ class KinematicsNode(Node):
         twist.twist.linear.y = float(velocity[1])
         self._twist_pub.publish(twist)
 
-    def _warn_ignored(self, reason):
-        """Log why a joint state (or its velocity) was dropped, at most once per period."""
-        self.get_logger().warning(f'joint state ignored: {reason}',
+    def _warn_ignored(self, exc):
+        """Log why a joint state (or its velocity) was dropped: one bounded line per period."""
+        self.get_logger().warning(f'joint state ignored: {one_line(exc, limit=MAX_REASON_CHARS)}',
                                   throttle_duration_sec=WARN_THROTTLE_S)
 
 
