@@ -91,7 +91,7 @@ import traceback
 from typing import Callable, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from fivebar_daq.command import CommandError, parse_effort_command
+from fivebar_daq.command import CommandError, parse_effort_command, sanity_bound
 from fivebar_daq.hardware import DaqConfig, HardwareError, NidaqmxHardware
 from fivebar_daq.io_loop import IoCore, IoThread, Sample
 from fivebar_daq.loop_client import flag_set, LoopClient
@@ -132,6 +132,9 @@ _TAU0, _TAU1 = FIELD['tau0'], FIELD['tau1']
 
 #: Errors whose message says everything (no type name in front of it in a log line).
 _PLAIN = (HardwareError, ValueError)
+
+#: Longest reason in a warning about a refused message (a log line stays one line).
+MAX_REASON_CHARS = 240
 
 
 # --------------------------------------------------------------------------- backends
@@ -689,33 +692,63 @@ class HardwareNode(LifecycleNode):
 
     # ------------------------------------------------------------------ ROS callbacks
     def _on_effort_command(self, msg: JointState) -> None:
+        """
+        Validate one effort command and hand it to the loop (or the I/O thread).
+
+        Refused by its length before any element is converted (more than
+        ``MAX_JOINT_MESSAGE_LENGTH`` names or efforts), and rejected like NaN beyond the sanity
+        bound (100 x the torque the voltage clamp lets through): output 0, counted, a
+        throttled warning of one bounded line. An effort between the torque limit and that
+        bound is a valid command: the loop clamps it and counts a saturation.
+        """
+        bound = sanity_bound(self.parameters['voltage_limit'], self.parameters['volts_per_nm'])
         client = self._client
-        if client is not None:
-            try:
-                torque = parse_effort_command(msg.name, msg.effort)
-            except CommandError as exc:
+        core = self._core
+        try:
+            torque = parse_effort_command(msg.name, msg.effort, max_abs=bound)
+        except CommandError as exc:
+            if client is not None:
                 client.reject_command()
-                self.get_logger().warning(f'effort command rejected, output set to 0: {exc}',
-                                          throttle_duration_sec=1.0)
-                return
+            elif core is not None:
+                core.slot.reject()
+            self.get_logger().warning(
+                'effort command rejected, output set to 0: '
+                f'{one_line(exc, _PLAIN, limit=MAX_REASON_CHARS)}', throttle_duration_sec=1.0)
+            return
+        if client is not None:
             client.send_command(float(torque[0]), float(torque[1]))
             return
-        core = self._core
         if core is None:
             self.get_logger().warning('effort command ignored: hardware not configured',
                                       throttle_duration_sec=2.0)
             return
         try:
-            core.submit(msg.name, msg.effort)
+            core.submit(list(rig.JOINT_NAMES), [float(torque[0]), float(torque[1])])
         except CommandError as exc:
-            self.get_logger().warning(f'effort command rejected, output set to 0: {exc}',
-                                      throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                'effort command rejected, output set to 0: '
+                f'{one_line(exc, _PLAIN, limit=MAX_REASON_CHARS)}', throttle_duration_sec=1.0)
 
     def _on_external_force(self, msg: WrenchStamped) -> None:
+        """
+        Take the simulated hand's force, or ignore the message with a throttled warning.
+
+        Ignored (the previous force stays): non-finite, or larger than
+        ``plant.max_external_force`` (a hand pushes with tens of newtons; the plant would
+        saturate it anyway).
+        """
         fx, fy = float(msg.wrench.force.x), float(msg.wrench.force.y)
         if not (math.isfinite(fx) and math.isfinite(fy)):
             self.get_logger().warning(f'external force ignored: not finite ({fx}, {fy})',
                                       throttle_duration_sec=1.0)
+            return
+        most = self.parameters['plant.max_external_force']
+        size = math.hypot(fx, fy)
+        if size > most:
+            self.get_logger().warning(
+                f'external force ignored: |F| = {size:.6g} N is beyond plant.max_external_force'
+                f' = {most:g} N (the simulated hand; raise the parameter for a stronger one)',
+                throttle_duration_sec=1.0)
             return
         self._external_force = (fx, fy)
         if self._client is not None:

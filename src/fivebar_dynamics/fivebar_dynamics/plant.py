@@ -45,13 +45,30 @@ Stops and guards. Beyond each joint limit of the geometry a stiff spring-damper 
 pushes). The distance |AB| between the two elbows is kept inside
 [|l2 − l3| + elbow_clearance, l2 + l3 − stretch_margin] by another spring-damper: the elbow
 joints collide on the real rig, and the bound keeps the mechanism away from the type-2
-singularities where the distal links become collinear (D → 0, M → ∞). As a last guard the
-plant uses max(|D|, min_distal_sine) in the velocity ratios, so M stays bounded even if a large
-force overpowers the stops; the chain-stretched (type-1) singularities need no guard, M stays
-finite there and only the end-effector force loses authority.
+singularities where the distal links become collinear (D → 0, M → ∞). The upper bound is
+reached inside the joint limits: |AB| = l0 + l1 + l4 = 0.24 m = l2 + l3 at θ1 = 180°, θ2 = 0°
+(all four links on the x axis), the stretched posture. In the integrator these
+spring-dampers enter implicitly (backward Euler: M + h·C + h²·K and f − (C + h·K) q̇ while one
+pushes), so a stop that is stiff for the substep cannot pump energy.
+
+Rigid end stops behind them, for forces that overpower a spring: each joint at its limit ±
+``stop_travel``, |AB| at half the clearance and half the margin. A posture past one is put back
+onto it and the impact taken as an impulse along the stop's normal in the metric of M, with
+restitution ``stop_restitution`` <= 1, scaled down where the corrected state would hold more
+energy than the one that went past the stop: a stop never adds energy. Between the rigid elbow
+stops |sin(ψ3 − ψ2)| stays above ``min_distal_sine`` (checked on construction), so the floor
+max(|D|, min_distal_sine) in the velocity ratios, which is not conservative, never acts on the
+simulation (it remains for inspection calls at arbitrary postures, where M stays bounded). A
+speed cap (:data:`MAX_STEP_ANGLE` per substep, 200 rad/s at 4 kHz) only removes kinetic energy;
+the hand force saturates at ``max_external_force`` and torques beyond :data:`MAX_TORQUE` are
+refused, so the state stays finite under any input the plant accepts. The chain-stretched
+(type-1) singularities need no guard, M stays finite there and only the end-effector force
+loses authority.
 
 Integration: semi-implicit (symplectic) Euler at a fixed substep, independent of how the plant
 is advanced; `advance` integrates whole substeps and carries the remainder to the next call.
+Coasts and falls into the stretched posture without friction or input gain at most 2.5 % of the
+energy in motion at 4 kHz, 4x less at 16 kHz (first order in the substep; tested).
 """
 
 from dataclasses import dataclass, field, fields
