@@ -331,7 +331,8 @@ def test_config_files_are_valid_against_the_spec_and_retype_no_rig_value(name):
     with open(os.path.join(CONFIG, name), encoding='utf-8') as stream:
         values = yaml.safe_load(stream)['/**']['ros__parameters']
     spec = node_spec(inprocess=True)
-    daq = {'rate_hz'} if name == 'haptic_loop.yaml' else set()  # the DAQ node's
+    daq = ({'rate_hz', 'wait_strategy', 'spin_us'} if name == 'haptic_loop.yaml'
+           else set())  # the DAQ node's (fivebar_daq.params.LOOP_SPEC)
     assert set(values) - set(spec.names) == daq
     assert not set(values) & set(RIG_SPEC.names)
     spec.validate({k: v for k, v in values.items() if k not in daq})
