@@ -18,11 +18,13 @@
     anti_windup: conditional  # anti-windup (none: the thesis) one of none, conditional, back_calculation
     kaw: 10.0  # back-calculation tracking gain (0.1 s time constant) [1/s] range [0, 10000]
     integral_limit: 1000.0  # bound on |integral of the error|; the default never binds (the whole joint range for a whole 20 s run is 126 rad·s; the thesis has no bound) but keeps the integral finite [rad·s] range [0, 10000]
+    max_gap: 0.025  # a step between two joint-state stamps longer than this is a gap (hardware restart, stopped process, lost samples): nothing of it is integrated, the integral restarts its time base bumplessly (5 periods at 200 Hz) [s] range [0.002, 1]
     mode: position  # control mode; switching at runtime cross-fades the torque (force_controller_node starts in force) one of idle, position, force
     switch_time: 0.1  # torque cross-fade time when the mode changes [s] range [0, 10]
     approach: step  # how a Cartesian target is reached (step: the thesis; min_jerk: straight path with a speed limit) one of step, min_jerk
     approach_speed: 0.05  # peak end-effector speed of the min_jerk approach [m/s] range [0.001, 1]
-    max_state_age: 0.1  # joint states older than this get zero torque [s] range [0.001, 1]
+    max_state_age: 0.1  # joint states older than this get zero torque (and the integral is held); no joint state for this long while active: warned and reported in /diagnostics [s] range [0.001, 1]
+    force_command_timeout: 0.5  # a force command (/fivebar/force_command) older than this renders zero force; re-send it to keep it (a mode switch also zeroes it) [s] range [0.01, 10]
     autostart: true  # walk the lifecycle to active at start (false: configure and activate through the lifecycle services) (read at start only)
     spring.enabled: false  # Cartesian spring-damper to spring.anchor on/off
     spring.anchor: [0.04, 0.16]  # spring anchor point [x, y] (fivebar_base) [m] range [-2, 2]
@@ -41,9 +43,9 @@
     compensation.gravity: 0.0  # gravity feed-forward gain (plant.* model) range [0, 1]
     compensation.friction: 0.0  # friction feed-forward gain (plant.* model); removes that share of the damping walls rely on range [0, 1]
     singularity_policy: scale  # near a singularity (scale: fade to 0 inside the flagged zone; refuse: zero torque there) one of scale, refuse
-    control_rate_hz: 200.0  # loop rate the passivity check assumes (set it to the DAQ's rate_hz) [Hz] range [1, 10000]
+    control_rate_hz: 200.0  # loop rate the passivity check assumes (set it to the DAQ's rate_hz; at most the DAQ's highest rate, and once the joint-state rate is measured at most that over 0.9; a change re-runs the passivity check of every effect) [Hz] range [1, 5000]
     passivity.delay_samples: 1  # periods of delay the passivity check assumes (1 across processes, 0 in-process) range [0, 10]
-    passivity.velocity_cutoff_hz: 20.0  # velocity filter cutoff the check assumes (the DAQ's velocity_filter_cutoff_hz) [Hz] range [0.1, 5000]
+    passivity.velocity_cutoff_hz: 20.0  # velocity filter cutoff the check assumes (the DAQ's velocity_filter_cutoff_hz, whose range this is) [Hz] range [0.1, 1000]
     passivity.wall_depth: 0.03  # band behind a wall over which its damping is taken [m] range [0, 0.5]
     plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) [kg] range [0.0001, 5] (read at start only)
     plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) [m] range [0, 1] (read at start only)
@@ -58,10 +60,13 @@
     plant.gravity: 9.81  # magnitude of gravity [m/s²] range [0, 30] (read at start only)
     plant.stop_stiffness: 50.0  # joint-limit stop stiffness [N·m/rad] range [0, 10000] (read at start only)
     plant.stop_damping: 0.1  # joint-limit stop damping [N·m·s/rad] range [0, 100] (read at start only)
-    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this [m] range [0, 0.1] (read at start only)
-    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this [m] range [0, 0.1] (read at start only)
+    plant.stop_travel: 0.05  # how far a joint presses into its soft stop before the rigid end stop [rad] range [0.001, 0.5] (read at start only)
+    plant.stop_restitution: 0.0  # coefficient of restitution of the rigid end stops (joint limits + stop_travel, elbow distance at half the clearance and margin); 0: plastic, 1: elastic range [0, 1] (read at start only)
+    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this (soft guard; rigid stop at half of it) [m] range [0.0001, 0.1] (read at start only)
+    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this (soft guard; rigid stop at half of it) [m] range [0.0001, 0.1] (read at start only)
     plant.elbow_stop_stiffness: 3000.0  # elbow guard stiffness [N/m] range [0, 1e+06] (read at start only)
     plant.elbow_stop_damping: 8.0  # elbow guard damping [N·s/m] range [0, 1000] (read at start only)
-    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios range [0.0001, 0.99] (read at start only)
+    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios (last resort of inspection calls: the rigid elbow stops keep the plant above it) range [0.0001, 0.99] (read at start only)
     plant.substep_hz: 4000.0  # fixed physics rate [Hz] range [2000, 100000] (read at start only)
+    plant.max_external_force: 50.0  # largest force of the simulated hand on the end effector (magnitude; the plant saturates at it, fake_hardware_node refuses a message beyond it) [N] range [0, 10000] (read at start only)
     plant.torque_noise: 0.0  # std of a Gaussian disturbance torque per joint and substep [N·m] range [0, 1] (read at start only)

@@ -30,7 +30,24 @@ Modes:
   ForceController` (direction-preserving torque limit, singularity fade, NaN → zero).
 
 Switching mode never makes the torque jump: the output cross-fades linearly from the torque
-applied at the switch to the new law's output over ``switch_time`` seconds.
+applied at the switch to the new law's output over ``switch_time`` seconds. A mode switch
+zeroes the commanded force (a force sent in another mode is never rendered later).
+
+Force commands expire: a commanded force is rendered for ``force_command_timeout`` seconds of
+sample time from the first sample after it was set (the sample clock, whatever it is: the
+DAQ's stamps or the loop's monotonic clock), then the commanded part is zero (the haptic
+scene's forces stay) until a new command.
+
+Integral windup across gaps (issue #12): the PID's integral only runs while the controller's
+output is applied. Each sample may carry the torques the DAQ applied most recently (``e1, e2``
+of :meth:`FiveBarController.update_into`, the effort of /joint_states): when both are zero
+while the controller's last command was not (|τ| > :data:`APPLIED_THRESHOLD`), the output is
+not applied (e-stop latched, the DAQ's watchdog, its lifecycle) and the integral is held. The
+caller may also say so (``hold``, e.g. from the loop's record flags). A step longer than
+``max_gap`` between stamps (an outage, a restarted or stopped process) is never integrated: the
+PID restarts its time base with the integral kept; a zero-torque step (stale, NaN or
+unassembled sample) restarts it too. So after an e-stop, a restart or a stopped process the
+law resumes with the integral it had, not with the outage's.
 
 Bad samples (NaN/inf angles, a configuration that does not assemble, a stale sample) give zero
 torque and a reason; nothing raises out of :meth:`update` or :meth:`update_into`.
@@ -59,7 +76,8 @@ from .params import APPROACHES, CONTROLLER_SPEC, MODES
 from .pid import JointPid, PidConfig
 from .trajectory import MinimumJerkTrajectory
 
-__all__ = ['APPROACHES', 'ControlStep', 'FiveBarController', 'MODES', 'StepBuffer']
+__all__ = ['APPLIED_THRESHOLD', 'APPROACHES', 'ControlStep', 'FiveBarController', 'MODES',
+           'StepBuffer']
 
 _NAN = math.nan
 _NAN2 = (math.nan, math.nan)
@@ -72,6 +90,11 @@ _NOT_FINITE = 'joint state is not two finite angles: zero torque'
 _COLLINEAR = COLLINEAR_REASON + ': zero torque'
 _NO_TARGET = 'no target yet: zero torque'
 _IDLE = 'idle'
+_HELD = 'output not applied (e-stop, watchdog or DAQ inactive): integral held'
+#: A command above this (N·m) that comes back as an applied torque of exactly zero on both
+#: joints was not applied (the DAQ writes exactly 0 while e-stopped or after its watchdog).
+APPLIED_THRESHOLD = 1e-6
+_ZERO_EFFORT = 1e-12
 # Reasons with numbers in them, formatted when StepBuffer.reason is read.
 _LAZY_UNASSEMBLED = 1  # from measured1/2
 _LAZY_FORCE = 2  # the force law's: from measured1/2, the scales and the flags
@@ -101,6 +124,7 @@ class ControlStep:
     reason: str = ''
     volts_per_nm: float = VOLTS_PER_NM
     voltage_limit: float = VOLTAGE_LIMIT
+    held: bool = False
 
     @property
     def voltage(self):
@@ -118,7 +142,8 @@ class StepBuffer:
     (floats); ``saturated1/2`` (bools); ``target_x/y``, ``end_effector_x/y``,
     ``cartesian_error_x/y``, ``force_commanded_x/y``, ``force_rendered_x/y``,
     ``penetration``, ``volts_per_nm``, ``voltage_limit`` (floats); plus the force law's
-    ``singularity_scale`` and ``limit_scale`` (1 outside the force mode). :attr:`reason` is
+    ``singularity_scale`` and ``limit_scale`` (1 outside the force mode) and ``held`` (bool:
+    the PID's integral was held this cycle, its output was not applied). :attr:`reason` is
     formatted when read (the cycle stores numbers, not text); :meth:`to_step` returns the
     equivalent :class:`ControlStep`. :data:`FLOAT_FIELDS` lists the numeric fields in a fixed
     order (e.g. for packing into shared memory). Create one per loop and reuse it.
@@ -132,12 +157,13 @@ class StepBuffer:
                     'cartesian_error_y', 'force_commanded_x', 'force_commanded_y',
                     'force_rendered_x', 'force_rendered_y', 'penetration',
                     'singularity_scale', 'limit_scale', 'volts_per_nm', 'voltage_limit')
-    __slots__ = FLOAT_FIELDS + ('mode', '_reason', '_lazy', '_lazy_a', '_lazy_b', '_near',
-                                '_refused', '_kinematics')
+    __slots__ = FLOAT_FIELDS + ('mode', 'held', '_reason', '_lazy', '_lazy_a', '_lazy_b',
+                                '_near', '_refused', '_kinematics')
 
     def __init__(self):
         """Start as a zero-torque idle step with unknown (NaN) positions."""
         self.mode = 'idle'
+        self.held = False
         self.torque1 = self.torque2 = 0.0
         self.measured1 = self.measured2 = _NAN
         self.velocity1 = self.velocity2 = 0.0
@@ -210,7 +236,7 @@ class StepBuffer:
             force_commanded=(self.force_commanded_x, self.force_commanded_y),
             force_rendered=(self.force_rendered_x, self.force_rendered_y),
             penetration=self.penetration, reason=self.reason,
-            volts_per_nm=self.volts_per_nm, voltage_limit=self.voltage_limit)
+            volts_per_nm=self.volts_per_nm, voltage_limit=self.voltage_limit, held=self.held)
 
     def __repr__(self):
         """Show the mode, the torque and the reason."""
@@ -256,7 +282,8 @@ class FiveBarController:
                  approach=_DEFAULT['approach'], approach_speed=_DEFAULT['approach_speed'],
                  switch_time=_DEFAULT['switch_time'],
                  singularity_policy=_DEFAULT['singularity_policy'], mode=_DEFAULT['mode'],
-                 volts_per_nm=VOLTS_PER_NM, voltage_limit=VOLTAGE_LIMIT):
+                 volts_per_nm=VOLTS_PER_NM, voltage_limit=VOLTAGE_LIMIT,
+                 force_command_timeout=_DEFAULT['force_command_timeout']):
         """
         Build the controller; see the module docstring for the meaning of each argument.
 
@@ -280,6 +307,7 @@ class FiveBarController:
         self.scene = HapticScene()
         self.set_approach(approach, approach_speed)
         self.switch_time = _setting('switch_time', switch_time)
+        self.force_command_timeout = _setting('force_command_timeout', force_command_timeout)
         self._mode = _setting('mode', mode)
         self._point = kinematics.point
         self._inverse = _PointInverse(kinematics)
@@ -289,6 +317,7 @@ class FiveBarController:
         self._target_point = None  # (x, y) floats
         self._trajectory = None
         self._force1 = self._force2 = 0.0
+        self._force_t0 = None  # sample time of the first cycle that saw the force command
         self._forget()
 
     def _forget(self):
@@ -313,7 +342,8 @@ class FiveBarController:
                    approach=values['approach'], approach_speed=values['approach_speed'],
                    switch_time=values['switch_time'],
                    singularity_policy=values['singularity_policy'], mode=values['mode'],
-                   volts_per_nm=values['volts_per_nm'], voltage_limit=values['voltage_limit'])
+                   volts_per_nm=values['volts_per_nm'], voltage_limit=values['voltage_limit'],
+                   force_command_timeout=values['force_command_timeout'])
 
     # ------------------------------------------------------------------ configuration
     def set_torque_limit(self, value):
@@ -341,17 +371,28 @@ class FiveBarController:
         """Set the cross-fade time of a mode switch (s); ValueError and no change if invalid."""
         self.switch_time = _setting('switch_time', value)
 
+    def set_force_command_timeout(self, value):
+        """Set how long a force command is rendered (s); ValueError and no change if invalid."""
+        self.force_command_timeout = _setting('force_command_timeout', value)
+
     @property
     def mode(self):
         """Return the current mode."""
         return self._mode
 
     def set_mode(self, mode):
-        """Switch mode; the output cross-fades from the last torque over ``switch_time``."""
+        """
+        Switch mode; the output cross-fades from the last torque over ``switch_time``.
+
+        The commanded force is zeroed: the new mode starts from zero force (a force sent
+        before the switch is never rendered after it).
+        """
         mode = _setting('mode', mode)
         if mode == self._mode:
             return
         self._mode = mode
+        self._force1 = self._force2 = 0.0
+        self._force_t0 = None
         self._blending = True
         self._blend_from1, self._blend_from2 = self._last_torque1, self._last_torque2
         self._blend_t0 = None  # set by the next update, at its sample time
@@ -415,12 +456,19 @@ class FiveBarController:
         """
         self.clear_target()
         self._force1 = self._force2 = 0.0
+        self._force_t0 = None
         self.pid.reset()
         self._forget()
 
     def set_force_command(self, force):
-        """Set the commanded end-effector force (N, base frame); (ok, reason)."""
+        """
+        Set the commanded end-effector force (N, base frame); (ok, reason).
+
+        Rendered in force mode for ``force_command_timeout`` s of sample time from the next
+        cycle on (each new command restarts that time), then zero until a new command.
+        """
         f = np.asarray(force, dtype=float).reshape(-1) if np.ndim(force) else None
+        self._force_t0 = None
         if f is None or f.shape != (2,) or not np.all(np.isfinite(f)):
             self._force1 = self._force2 = 0.0
             return False, f'force must be two finite numbers (N); got {force!r}: zero force'
@@ -429,13 +477,19 @@ class FiveBarController:
 
     @property
     def force_command(self):
-        """Return the commanded force (N)."""
+        """Return the commanded force (N; zero once expired or after a mode switch)."""
         return np.array((self._force1, self._force2))
 
     # ------------------------------------------------------------------ the cycle
     def zero(self, measured=(math.nan, math.nan), velocity=(0.0, 0.0), reason=''):
-        """Return a zero-torque step (and remember that zero torque is what was applied)."""
+        """
+        Return a zero-torque step (and remember that zero torque is what was applied).
+
+        The PID restarts (:meth:`JointPid.restart`): the next sample integrates nothing of the
+        time the controller answered zero.
+        """
         self._last_torque1 = self._last_torque2 = 0.0
+        self.pid.restart()
         return ControlStep(self._mode, np.zeros(2), np.asarray(measured, dtype=float),
                            np.asarray(velocity, dtype=float), reason=reason,
                            target=self._target_point or _NAN2,
@@ -446,11 +500,13 @@ class FiveBarController:
         Write a zero-torque step into ``step`` (a :class:`StepBuffer`) and return it.
 
         The float twin of :meth:`zero` (e.g. for a stale sample): zero torque is what counts
-        as applied from now on; no cross-fade. ``q1, q2`` (rad) and ``v1, v2`` (rad/s) are
-        reported as measured.
+        as applied from now on; no cross-fade; the PID restarts as in :meth:`zero`. ``q1, q2``
+        (rad) and ``v1, v2`` (rad/s) are reported as measured.
         """
         self._last_torque1 = self._last_torque2 = 0.0
+        self.pid.restart()
         step.mode = self._mode
+        step.held = False
         step.torque1 = step.torque2 = 0.0
         step.measured1 = q1
         step.measured2 = q2
@@ -478,31 +534,68 @@ class FiveBarController:
         step.voltage_limit = self.voltage_limit
         return step
 
-    def update(self, t, measured, velocity=None):
-        """Run one cycle for the sample at time ``t`` (s) and return a :class:`ControlStep`."""
+    def update(self, t, measured, velocity=None, effort=None, hold=False):
+        """
+        Run one cycle for the sample at time ``t`` (s) and return a :class:`ControlStep`.
+
+        ``effort``: the torques (N·m) the DAQ reported applied with this sample, or None;
+        ``hold``: the caller knows the previous output was not applied (see
+        :meth:`update_into`).
+        """
         q = np.asarray(measured, dtype=float).reshape(-1)
         qd = None if velocity is None else np.asarray(velocity, dtype=float).reshape(-1)
         q1, q2 = q.tolist() if q.shape == (2,) else (_NAN, _NAN)
         v1, v2 = qd.tolist() if qd is not None and qd.shape == (2,) else (_NAN, _NAN)
+        e1 = e2 = _NAN
+        if effort is not None:
+            e = np.asarray(effort, dtype=float).reshape(-1)
+            if e.shape == (2,):
+                e1, e2 = e.tolist()
         if math.isfinite(t):
             t = float(t)
         step = self._scratch
-        self.update_into(step, t, q1, q2, v1, v2)
+        self.update_into(step, t, q1, q2, v1, v2, e1, e2, bool(hold))
         return step.to_step()
 
-    def update_into(self, step, t, q1, q2, v1=_NAN, v2=_NAN):
+    def output_applied(self, e1, e2):
+        """
+        Return whether the last command was applied, judged by the reported torques e1, e2.
+
+        False when both are (exactly) zero while the last command exceeded
+        :data:`APPLIED_THRESHOLD` on a joint; True otherwise, also when not reported (NaN).
+        A command clamped by the DAQ's own limit counts as applied (the anti-windup handles a
+        saturated output).
+        """
+        if not (_isfinite(e1) and _isfinite(e2)):
+            return True
+        if e1 > _ZERO_EFFORT or e1 < -_ZERO_EFFORT or e2 > _ZERO_EFFORT or e2 < -_ZERO_EFFORT:
+            return True
+        a, b = self._last_torque1, self._last_torque2
+        return not (a > APPLIED_THRESHOLD or a < -APPLIED_THRESHOLD or b > APPLIED_THRESHOLD
+                    or b < -APPLIED_THRESHOLD)
+
+    def update_into(self, step, t, q1, q2, v1=_NAN, v2=_NAN, e1=_NAN, e2=_NAN, hold=False):
         """
         Run one cycle on plain floats and write it into ``step``; return ``step``.
 
         ``step``: a :class:`StepBuffer` (reused from cycle to cycle). ``t`` (s): the sample's
         stamp, ``q1, q2`` (rad) the motor angles, ``v1, v2`` (rad/s) their velocities (NaN or
-        any non-finite value: none measured), all floats (not converted, not checked for
-        type). The cycle creates no lists, arrays, dicts or objects, only the arithmetic's
-        floats and small tuples of multiple return values. The same results as
-        :meth:`update`, which calls this.
+        any non-finite value: none measured), ``e1, e2`` (N·m) the torques the DAQ reported
+        applied with this sample (NaN: not reported; :meth:`output_applied`), ``hold`` True
+        when the caller knows the previous output was not applied; all floats (not
+        converted, not checked for type). Not applied: the PID's integral is held this
+        cycle (``step.held``, and the reason says so). The cycle creates no lists, arrays,
+        dicts or objects, only the arithmetic's floats and small tuples of multiple return
+        values. The same results as :meth:`update`, which calls this.
         """
         if not (_isfinite(q1) and _isfinite(q2) and _isfinite(t)):
             return self.zero_into(step, _NOT_FINITE)
+        held = hold
+        if not held and -_ZERO_EFFORT <= e1 <= _ZERO_EFFORT and \
+                -_ZERO_EFFORT <= e2 <= _ZERO_EFFORT:  # both reported zero (NaN: not reported)
+            a, b = self._last_torque1, self._last_torque2
+            held = (a > APPLIED_THRESHOLD or a < -APPLIED_THRESHOLD or b > APPLIED_THRESHOLD
+                    or b < -APPLIED_THRESHOLD)  # output_applied(), inlined
         has_v = _isfinite(v1) and _isfinite(v2)
         if not has_v:
             v1 = v2 = 0.0
@@ -525,10 +618,11 @@ class FiveBarController:
         step.end_effector_x = x
         step.end_effector_y = y
         step.singularity_scale = step.limit_scale = 1.0
+        step.held = False
         if mode == 'position' and self._target_joints is not None:
-            tau1, tau2 = self._position_into(step, t, q1, q2, has_v, v1, v2)
+            tau1, tau2 = self._position_into(step, t, q1, q2, has_v, v1, v2, held)
         elif mode == 'force':
-            tau1, tau2 = self._force_into(step, q1, q2, has_v, v1, v2, x, y, jac, measures)
+            tau1, tau2 = self._force_into(step, t, q1, q2, has_v, v1, v2, x, y, jac, measures)
         else:
             tau1 = tau2 = 0.0
             step.desired1 = step.desired2 = _NAN
@@ -567,7 +661,7 @@ class FiveBarController:
         step.force_rendered_x = step.force_rendered_y = 0.0
         step.penetration = 0.0
 
-    def _position_into(self, step, t, q1, q2, has_v, v1, v2):
+    def _position_into(self, step, t, q1, q2, has_v, v1, v2, held):
         d1, d2 = self._target_joints
         dv1 = dv2 = None
         trajectory = self._trajectory
@@ -588,9 +682,9 @@ class FiveBarController:
                 self._trajectory = None
         out = self._pid_out
         if has_v:
-            self.pid.update_into(out, d1, d2, q1, q2, t, v1, v2, dv1, dv2)
+            self.pid.update_into(out, d1, d2, q1, q2, t, v1, v2, dv1, dv2, held)
         else:
-            self.pid.update_into(out, d1, d2, q1, q2, t, None, None, dv1, dv2)
+            self.pid.update_into(out, d1, d2, q1, q2, t, None, None, dv1, dv2, held)
         step.desired1 = d1
         step.desired2 = d2
         step.error1 = out.error1
@@ -602,11 +696,12 @@ class FiveBarController:
         step.saturated1 = out.saturated1
         step.saturated2 = out.saturated2
         self._no_force(step)
-        step._reason = ''
+        step.held = held
+        step._reason = _HELD if held else ''
         step._lazy = 0
         return out.torque1, out.torque2
 
-    def _force_into(self, step, q1, q2, has_v, v1, v2, x, y, jac, measures):
+    def _force_into(self, step, t, q1, q2, has_v, v1, v2, x, y, jac, measures):
         if has_v:
             j00, j01, j10, j11 = jac
             vx = j00 * v1 + j01 * v2
@@ -614,8 +709,15 @@ class FiveBarController:
         else:
             vx = vy = 0.0
         fx, fy, depth = self.scene.render_xy(x, y, vx, vy)
-        f0 = self._force1 + fx
-        f1 = self._force2 + fy
+        c0, c1 = self._force1, self._force2
+        if c0 != 0.0 or c1 != 0.0:
+            t0 = self._force_t0
+            if t0 is None:
+                self._force_t0 = t  # the command's age counts from its first cycle
+            elif t - t0 > self.force_command_timeout:
+                self._force1 = self._force2 = c0 = c1 = 0.0  # expired: zero until a new one
+        f0 = c0 + fx
+        f1 = c1 + fy
         step.desired1 = q1
         step.desired2 = q2
         self._no_pid(step)

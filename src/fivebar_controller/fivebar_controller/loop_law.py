@@ -29,10 +29,19 @@ Law mailbox (float64 slots; :data:`HEADER_SLOTS` fixed ones, then the settings b
     4  target_kind          0 none (clear), 1 joints, 2 Cartesian point
     5  target_q1, 6 q2      joint target (rad): the node's own IK for a point target
     7  target_x, 8 y        Cartesian target (m), NaN for a joint target
-    9  force_x, 10 force_y  commanded end-effector force (N), applied when it changes
+    9  force_x, 10 force_y  commanded end-effector force (N), applied when it or force_seq
+                            changes (its age restarts: force_command_timeout)
     11 settings_version     a change: decode the blob and apply what differs
-    12 settings_bytes       length of the blob (bytes)
-    13.. the blob           JSON of the runtime settings (:data:`SETTINGS`), 6 bytes a slot
+    12 force_seq            force command count (a repeated command renews the force)
+    13 hold                 1: the loop did not apply the law's output (the node saw the
+                            record flags: e-stop, watchdog, heartbeat, drive off): the
+                            integral is held
+    14 lease                renewal count: the node writes it every :data:`LEASE_PERIOD`
+                            while it drains records; no mailbox write for longer than
+                            ``max_gap`` (the node stopped or hung: the loop's heartbeat zeroes
+                            the output) holds the integral too
+    15 settings_bytes       length of the blob (bytes)
+    16.. the blob           JSON of the runtime settings (:data:`SETTINGS`), 6 bytes a slot
                             (an integer 0..2⁴⁸−1, exact in a float64)
 
 A point target is applied with ``set_target_point`` in the law too (the same checked inverse
@@ -76,8 +85,8 @@ from typing import Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .controller import _COLLINEAR, _IDLE, _NO_TARGET, _NOT_FINITE, FiveBarController, \
-    StepBuffer
+from .controller import _COLLINEAR, _HELD, _IDLE, _NO_TARGET, _NOT_FINITE, \
+    FiveBarController, StepBuffer
 from .haptic_setup import HapticSetup
 from .params import HAPTIC_SPEC, MOTION_SPEC, node_spec, PID_SPEC
 from .pid import PidConfig
@@ -90,10 +99,13 @@ __all__ = ['ControllerLaw', 'decode_params', 'decode_report', 'decode_settings',
 #: The dotted factory name the loop process imports.
 LAW_NAME = 'fivebar_controller.loop_law:ControllerLaw'
 #: Layout version of the mailbox (slot 0).
-LAYOUT = 1.0
+LAYOUT = 2.0
 #: Slots before the settings blob.
-HEADER_SLOTS = 13
-_EPOCH, _ACTIVE, _TSEQ, _TKIND, _TQ1, _TQ2, _TX, _TY, _FX, _FY, _SVER, _SLEN = range(1, 13)
+HEADER_SLOTS = 16
+(_EPOCH, _ACTIVE, _TSEQ, _TKIND, _TQ1, _TQ2, _TX, _TY, _FX, _FY, _SVER, _FSEQ, _HOLD, _LEASE,
+ _SLEN) = range(1, 16)
+#: How often (s) the node renews the lease while it drains the loop's records.
+LEASE_PERIOD = 0.01
 #: Target kinds (slot 4).
 TARGET_NONE, TARGET_JOINTS, TARGET_POINT = 0, 1, 2
 #: Bytes of the blob per slot (an integer below 2**48 is exact in a float64).
@@ -126,13 +138,15 @@ REASONS = (
     'feed-forward not finite: zero force',  # 8
     'controller not active: no torque',   # 9
     'other',                              # 10
+    'output not applied: integral held',  # 11
 )
 _R_OFF = 9
 _R_OTHER = 10
-_TEXT_CODES = {'': 0, _IDLE: 1, _NO_TARGET: 2, _NOT_FINITE: 3, _COLLINEAR: 4}
+_TEXT_CODES = {'': 0, _IDLE: 1, _NO_TARGET: 2, _NOT_FINITE: 3, _COLLINEAR: 4, _HELD: 11}
 # StepBuffer._lazy → reason code (controller.py: _LAZY_UNASSEMBLED .. _LAZY_BAD_BIAS)
 _LAZY_CODES = (0, 5, 6, 7, 8)
 _SAT1, _SAT2, _PARAM_ERROR = 64, 128, 256
+_NAN = math.nan
 _SEQ_UNIT = 512
 
 
@@ -193,7 +207,8 @@ class LawParams:
     What the node tells the law (the decoded mailbox); see the module docstring for each.
 
     ``settings``: the runtime settings (names of :data:`SETTINGS`) or None (not sent / not
-    decoded); ``settings_version`` counts their changes.
+    decoded); ``settings_version`` counts their changes, ``force_seq`` the force commands,
+    ``lease`` the node's renewals; ``hold``: the loop did not apply the law's output.
     """
 
     epoch: int = 0
@@ -204,6 +219,9 @@ class LawParams:
     target_point: Tuple[float, float] = (math.nan, math.nan)
     force: Tuple[float, float] = (0.0, 0.0)
     settings_version: int = 0
+    force_seq: int = 0
+    hold: bool = False
+    lease: int = 0
     settings: Optional[Mapping] = field(default=None, compare=False)
 
     def replace(self, **changes) -> 'LawParams':
@@ -260,7 +278,8 @@ def encode_params(params: LawParams, blob: Optional[Sequence[float]] = None) -> 
               float(params.target_joints[0]), float(params.target_joints[1]),
               float(params.target_point[0]), float(params.target_point[1]),
               float(params.force[0]), float(params.force[1]),
-              float(params.settings_version)]
+              float(params.settings_version), float(params.force_seq),
+              1.0 if params.hold else 0.0, float(params.lease)]
     return header + list(blob)
 
 
@@ -278,6 +297,7 @@ def decode_params(values: Sequence[float], settings: bool = True) -> Optional[La
         target_seq=int(values[_TSEQ]), target_kind=int(values[_TKIND]),
         target_joints=(values[_TQ1], values[_TQ2]), target_point=(values[_TX], values[_TY]),
         force=(values[_FX], values[_FY]), settings_version=int(values[_SVER]),
+        force_seq=int(values[_FSEQ]), hold=values[_HOLD] > 0.5, lease=int(values[_LEASE]),
         settings=decode_settings(values) if settings else None)
 
 
@@ -382,7 +402,11 @@ class ControllerLaw:
         self._epoch = None
         self._target_seq = None
         self._force = None
+        self._force_seq = None
         self._version = None
+        self._hold = False
+        self._renewed = True  # the lease starts at the first cycle
+        self._lease_t = None
         self._status_base = 0.0  # target seq and error bits, added to each cycle's code
         self.report[0] = float(MODE_OFF + 4 * _R_OFF)
 
@@ -397,7 +421,8 @@ class ControllerLaw:
         Apply the law mailbox ``values`` (all slots); never raises.
 
         Only what changed is applied, in the order: epoch (reset), settings, target, force,
-        active. A mailbox of another layout (or never written: zeros) changes nothing. A
+        active; ``hold`` is taken as it is, and every mailbox renews the lease (see the module
+        docstring). A mailbox of another layout (or never written: zeros) changes nothing. A
         failure is counted (``param_errors``, ``param_error``) and flagged in the report's
         status; what was applied before it stays.
         """
@@ -420,9 +445,12 @@ class ControllerLaw:
         if fresh or params.target_seq != self._target_seq:
             self._target_seq = params.target_seq
             self._guard(errors, self._apply_target, params)
-        if fresh or params.force != self._force:
+        if fresh or params.force != self._force or params.force_seq != self._force_seq:
             self._force = params.force
+            self._force_seq = params.force_seq
             self._guard(errors, self._apply_force, params.force)
+        self._hold = params.hold
+        self._renewed = True
         if params.active != self._active:
             self._zero_pending = not params.active
             self._active = params.active
@@ -486,6 +514,7 @@ class ControllerLaw:
             core.set_pid_config(PidConfig.from_values(merged, core.torque_limit))
         core.set_approach(merged['approach'], merged['approach_speed'])
         core.set_switch_time(merged['switch_time'])
+        core.set_force_command_timeout(merged['force_command_timeout'])
         if merged['mode'] != core.mode:
             core.set_mode(merged['mode'])
         self.settings = merged
@@ -505,6 +534,8 @@ class ControllerLaw:
         ``t`` (s, the loop's monotonic clock), ``q0, q1`` (rad), ``v0, v1`` (rad/s): plain
         floats. The returned list is the same object every cycle (read it before the next
         call). Off (the node not active): one zero answer, then None. Fills :attr:`report`.
+        The integral is held while the mailbox says ``hold`` or its lease ran out (no mailbox
+        for longer than ``max_gap`` of loop time).
         """
         if not self._active:
             if self._zero_pending:
@@ -513,7 +544,14 @@ class ControllerLaw:
                 out[0] = out[1] = 0.0
                 return out
             return None
-        step = self.core.update_into(self.step, t, q0, q1, v0, v1)
+        core = self.core
+        hold = self._hold
+        if self._renewed:
+            self._renewed = False
+            self._lease_t = t
+        elif t - self._lease_t > core.pid.max_gap:
+            hold = True
+        step = core.update_into(self.step, t, q0, q1, v0, v1, _NAN, _NAN, hold)
         lazy = step._lazy
         reason = _LAZY_CODES[lazy] if lazy else _TEXT_CODES.get(step._reason, _R_OTHER)
         mode = step.mode

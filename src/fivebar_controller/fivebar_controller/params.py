@@ -22,7 +22,12 @@ shared rig file) plus :data:`CONTROLLER_SPEC` (plus :data:`INPROCESS_SPEC` in-pr
 The ranges are physical, so no setting can defeat a guard: the gains are bounded (the torque
 limit of about 0.1 N·m is reached by Kp = 100 N·m/rad at 1 mrad of error), ``max_state_age``
 is at most 1 s (the stale-state guard cannot be switched off), the rates the passivity check
-assumes are bounded on both sides, and ``integral_limit`` is finite.
+assumes are bounded on both sides (``control_rate_hz`` by the DAQ's highest ``rate_hz``, 5 kHz,
+``passivity.velocity_cutoff_hz`` by the DAQ's filter range, 1 kHz; the node also refuses a
+``control_rate_hz`` above the measured joint-state rate, and every change of a rate re-runs the
+passivity check of the effects already accepted), ``integral_limit`` is finite, ``max_gap``
+(the integral's gap rule) and ``force_command_timeout`` (a force command expires) cannot be
+switched off.
 
 The choice tuples (:data:`MODES`, :data:`DERIVATIVE_MODES`, ...) live here too, so the control
 core reads its defaults and choices from the specs instead of retyping them.
@@ -75,6 +80,10 @@ PID_SPEC = Spec((
     Param('integral_limit', 1000.0, 'bound on |integral of the error|; the default never '
           'binds (the whole joint range for a whole 20 s run is 126 rad·s; the thesis has no '
           'bound) but keeps the integral finite', unit='rad·s', min=0.0, max=1e4),
+    Param('max_gap', 0.025, 'a step between two joint-state stamps longer than this is a gap '
+          '(hardware restart, stopped process, lost samples): nothing of it is integrated, the '
+          'integral restarts its time base bumplessly (5 periods at 200 Hz)', unit='s',
+          min=0.002, max=1.0),
 ))
 
 #: Mode, targets, the stale-state guard and the lifecycle.
@@ -87,8 +96,12 @@ MOTION_SPEC = Spec((
           'min_jerk: straight path with a speed limit)', choices=APPROACHES),
     Param('approach_speed', 0.05, 'peak end-effector speed of the min_jerk approach',
           unit='m/s', min=0.001, max=1.0),
-    Param('max_state_age', 0.1, 'joint states older than this get zero torque', unit='s',
-          min=0.001, max=1.0),
+    Param('max_state_age', 0.1, 'joint states older than this get zero torque (and the '
+          'integral is held); no joint state for this long while active: warned and reported '
+          'in /diagnostics', unit='s', min=0.001, max=1.0),
+    Param('force_command_timeout', 0.5, 'a force command (/fivebar/force_command) older than '
+          'this renders zero force; re-send it to keep it (a mode switch also zeroes it)',
+          unit='s', min=0.01, max=10.0),
     Param('autostart', True, 'walk the lifecycle to active at start (false: configure and '
           'activate through the lifecycle services)', read_only=True),
 ))
@@ -123,11 +136,14 @@ HAPTIC_SPEC = Spec((
     Param('singularity_policy', 'scale', 'near a singularity (scale: fade to 0 inside the '
           'flagged zone; refuse: zero torque there)', choices=SINGULARITY_POLICIES),
     Param('control_rate_hz', 200.0, 'loop rate the passivity check assumes (set it to the '
-          "DAQ's rate_hz)", unit='Hz', min=1.0, max=10000.0),
+          "DAQ's rate_hz; at most the DAQ's highest rate, and once the joint-state rate is "
+          'measured at most that over 0.9; a change re-runs the passivity check of every '
+          'effect)', unit='Hz', min=1.0, max=5000.0),
     Param('passivity.delay_samples', 1, 'periods of delay the passivity check assumes (1 '
           'across processes, 0 in-process)', min=0, max=10),
     Param('passivity.velocity_cutoff_hz', 20.0, "velocity filter cutoff the check assumes "
-          "(the DAQ's velocity_filter_cutoff_hz)", unit='Hz', min=0.1, max=5000.0),
+          "(the DAQ's velocity_filter_cutoff_hz, whose range this is)", unit='Hz', min=0.1,
+          max=1000.0),
     Param('passivity.wall_depth', 0.03, 'band behind a wall over which its damping is taken',
           unit='m', min=0.0, max=0.5),
 ))

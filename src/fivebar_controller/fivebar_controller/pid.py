@@ -24,6 +24,15 @@ selectable in :class:`PidConfig` with the thesis behaviour reachable (:meth:`Pid
   τ_unclamped)`` (kaw in 1/s, the inverse tracking time constant; exact for any kaw·dt, never
   overshoots the clamp).
 * ``integral_limit`` (rad·s): a hard bound on |I| (none in the thesis' law).
+* ``max_gap`` (s): a step between two accepted stamps longer than this is a gap (a hardware
+  restart, a stopped process, lost samples): the sample after it is taken like a first call
+  (no integration over the gap, no derivative across it, the integral kept), so an outage is
+  never integrated and the law restarts bumplessly. The thesis' law has none (``inf``).
+* ``hold`` (an argument of :meth:`JointPid.update` / :meth:`JointPid.update_into`): the
+  caller knows the output is not being applied (e-stop latched, the DAQ's watchdog, a stale
+  state): the integral is frozen for that step (the time base and the derivative go on, so
+  the step after the hold integrates one period, not the hold). :meth:`JointPid.restart`
+  forgets the time base and the derivative and keeps the integral.
 
 The law runs in plain float arithmetic, one joint at a time (a numpy call on a 2-vector costs
 more than the whole law): :meth:`JointPid.update` takes and returns arrays,
@@ -61,6 +70,7 @@ _NUMERIC_FIELDS = (
     ('derivative_filter_tau', False),
     ('kaw', False),
     ('integral_limit', True),
+    ('max_gap', True),
 )
 
 
@@ -100,6 +110,8 @@ class PidConfig:
     ``anti_windup``: ``'none'`` (thesis), ``'conditional'`` or ``'back_calculation'``.
     ``kaw`` (1/s): finite, non-negative back-calculation gain (used only in that mode).
     ``integral_limit`` (rad·s): non-negative bound on |∫e dt|, may be ``inf`` (default).
+    ``max_gap`` (s): non-negative; a longer step between stamps restarts the time base (no
+    integration over it); may be ``inf`` (default, the thesis).
     """
 
     kp: object = THESIS_KP
@@ -111,6 +123,7 @@ class PidConfig:
     anti_windup: str = 'none'
     kaw: object = DEFAULT_KAW
     integral_limit: object = math.inf
+    max_gap: object = math.inf
 
     @classmethod
     def thesis(cls):
@@ -122,7 +135,7 @@ class PidConfig:
         """
         return cls(kp=THESIS_KP, ki=THESIS_KI, kd=THESIS_KD, torque_limit=MAX_TORQUE,
                    derivative_on='error', derivative_filter_tau=0.0, anti_windup='none',
-                   kaw=DEFAULT_KAW, integral_limit=math.inf)
+                   kaw=DEFAULT_KAW, integral_limit=math.inf, max_gap=math.inf)
 
     @classmethod
     def from_values(cls, values, torque_limit):
@@ -244,6 +257,8 @@ class JointPid:
                 limit if math.isfinite(limit) else None))
         self._config = config
         self._joints = tuple(joints)
+        # one time base for all joints: the shortest gap of any joint
+        self._max_gap = float(np.min(arrays['max_gap']))
         self._use_velocity = config.derivative_on == 'measurement'
         self._anti_windup = _ANTI_WINDUP_CODES[config.anti_windup]
 
@@ -269,6 +284,11 @@ class JointPid:
     def config(self):
         """Return the current :class:`PidConfig`."""
         return self._config
+
+    @property
+    def max_gap(self):
+        """Return the gap rule's bound (s): a longer step between stamps is not integrated."""
+        return self._max_gap
 
     @property
     def n(self):
@@ -310,6 +330,19 @@ class JointPid:
         self._prev_measured = [0.0] * self._n
         self._prev_time = None
 
+    def restart(self):
+        """
+        Restart bumplessly: forget the time base and the derivative, keep the integral.
+
+        The next update is taken like a first call (no integration, no derivative kick) with
+        the integral as it is: for a controller whose output was not applied for a while (a
+        stale or missing sample, an outage), so nothing of that time is integrated.
+        """
+        derivative = self._derivative
+        for j in range(self._n):  # in place: nothing built on the hot path (zero_into)
+            derivative[j] = 0.0
+        self._prev_time = None
+
     # ------------------------------------------------------------------ control step
     def _vector(self, value, name):
         """Return ``value`` as a fresh finite float array of length n, or raise ValueError."""
@@ -325,7 +358,8 @@ class JointPid:
             raise ValueError(f'{name} must be finite, got {array.tolist()}')
         return array
 
-    def update(self, desired, measured, t, measured_velocity=None, desired_velocity=None):
+    def update(self, desired, measured, t, measured_velocity=None, desired_velocity=None,
+               hold=False):
         """
         Run one control step and return a :class:`PidOutput`.
 
@@ -342,6 +376,10 @@ class JointPid:
         dt = t − t_prev ≤ 0 or not finite (duplicate or out-of-order stamp): the integral and
         the derivative are held, the sample is not remembered, and the output is recomputed
         as Kp·e + Ki·I + Kd·D with the new error; ``stepped`` is False.
+
+        dt > ``max_gap`` (a gap in the stamps): taken like a first call with the integral kept
+        (:meth:`restart`); ``stepped`` is False. ``hold`` True: the previous output was not
+        applied; the integral is not advanced this step (derivative and time base are).
 
         Non-finite or wrongly sized input raises ValueError and changes nothing.
         """
@@ -368,8 +406,10 @@ class JointPid:
         # Everything validated: from here on nothing raises.
         n = self._n
         prev = self._prev_time
+        dt = 0.0 if prev is None else t - prev
+        if prev is not None and dt > self._max_gap:
+            prev = None  # a gap: restart with the integral kept
         first = prev is None
-        dt = 0.0 if first else t - prev
         stepped = not first and dt > 0.0 and math.isfinite(dt)
         torque, unclamped = [0.0] * n, [0.0] * n
         for j, p in enumerate(self._joints):
@@ -378,10 +418,12 @@ class JointPid:
                 self._derivative[j] = self._first_derivative(
                     None if mv is None else mv[j], None if dv is None else dv[j])
             elif stepped:
-                self._integral[j], self._derivative[j] = _advance(
+                integral, self._derivative[j] = _advance(
                     p, self._use_velocity, self._anti_windup, e, m[j], self._prev_error[j],
                     self._prev_measured[j], self._integral[j], self._derivative[j], dt,
                     None if mv is None else mv[j], None if dv is None else dv[j])
+                if not hold:
+                    self._integral[j] = integral
             if first or stepped:
                 self._prev_error[j] = e
                 self._prev_measured[j] = m[j]
@@ -392,14 +434,16 @@ class JointPid:
         return PidOutput(torque, unclamped, np.array(error), np.array(self._integral),
                          np.array(self._derivative), torque != unclamped, dt, stepped)
 
-    def update_into(self, out, d1, d2, m1, m2, t, mv1=None, mv2=None, dv1=None, dv2=None):
+    def update_into(self, out, d1, d2, m1, m2, t, mv1=None, mv2=None, dv1=None, dv2=None,
+                    hold=False):
         """
         Run one step of a two-joint PID on plain floats, writing the results into ``out``.
 
         The hot-path twin of :meth:`update` (same arithmetic, bit for bit): ``d1, d2``
         desired and ``m1, m2`` measured angles (rad), ``t`` the stamp (s), ``mv1, mv2`` the
         measured and ``dv1, dv2`` the desired velocities (rad/s; None: not given, decided by
-        ``mv1``/``dv1``). The inputs are not checked: the caller passes finite floats (the
+        ``mv1``/``dv1``), ``hold`` True: the integral is not advanced (the previous output
+        was not applied). The inputs are not checked: the caller passes finite floats (the
         controller does). Sets ``out.torque1/2``, ``out.torque_unclamped1/2``,
         ``out.error1/2``, ``out.integral1/2``, ``out.derivative1/2`` and
         ``out.saturated1/2`` (any object with those attributes, e.g. a
@@ -413,6 +457,8 @@ class JointPid:
         integral, derivative = self._integral, self._derivative
         p1, p2 = self._joints
         prev = self._prev_time
+        if prev is not None and t - prev > self._max_gap:
+            prev = None  # a gap in the stamps: restart, the integral kept
         if prev is None:
             stepped = False
             if self._use_velocity and mv1 is not None:
@@ -431,12 +477,15 @@ class JointPid:
                     dv2 = None
                 if mv1 is None:
                     mv2 = None
-                integral[0], derivative[0] = _advance(
+                i1, derivative[0] = _advance(
                     p1, use_velocity, anti_windup, e1, m1, pe[0], pm[0], integral[0],
                     derivative[0], dt, mv1, dv1)
-                integral[1], derivative[1] = _advance(
+                i2, derivative[1] = _advance(
                     p2, use_velocity, anti_windup, e2, m2, pe[1], pm[1], integral[1],
                     derivative[1], dt, mv2, dv2)
+                if not hold:
+                    integral[0] = i1
+                    integral[1] = i2
         if remember:
             pe, pm = self._prev_error, self._prev_measured
             pe[0] = e1

@@ -25,16 +25,43 @@ While active it:
 * subscribes ``/fivebar/target`` (geometry_msgs/PointStamped, m, z ignored): the point is
   solved by the node's own inverse kinematics (the library's checked ``solve_inverse``, tens of
   µs, no service hop); an unreachable target is refused with the library's reason and the
-  previous target stays. kinematics_node's service gives the same answers to other users;
+  previous target stays. kinematics_node's service gives the same answers to other users. The
+  point must be in the base frame: ``header.frame_id`` empty or ``fivebar_base``
+  (``fivebar_description.urdf.BASE_FRAME``, a leading '/' tolerated); any other frame is
+  refused with a warning naming it (the node does not transform) and the target stays;
 * subscribes ``/fivebar/target_joints`` (sensor_msgs/JointState positions by name, rad);
-* subscribes ``/fivebar/force_command`` (geometry_msgs/WrenchStamped, N, base frame) for the
-  force mode;
+* subscribes ``/fivebar/force_command`` (geometry_msgs/WrenchStamped, N, base frame: another
+  frame_id is refused like a target's) for the force mode. A force command expires: it is
+  rendered for ``force_command_timeout`` (default 0.5 s) of sample time, then zero until the
+  next command (re-send it, e.g. at 10 Hz, to hold a force); a mode switch zeroes it, so a
+  force sent in position mode is never rendered after a later switch to force mode;
 * publishes ``/fivebar/effort_command`` (sensor_msgs/JointState: names + effort in N·m,
   stamped with the stamp of the joint state it answers) and ``/fivebar/controller_state``
   (fivebar_msgs/ControllerState; its voltage is the torque times ``volts_per_nm``, clamped at
   ``voltage_limit``, the rig parameters the DAQ applies).
 
 Joint states older than ``max_state_age``, with NaN, or before any target → zero torque.
+
+Integral windup across gaps (issue #12): the PID integrates only while its output is applied.
+The effort of each joint state is the torque the DAQ applied; when it is exactly zero on both
+joints while the controller's last command was not (e-stop latched, the DAQ's watchdog, the
+DAQ not active), the integral is held (the PID runs on with it frozen). A stale, NaN or
+unassembled sample (zero torque) restarts the PID's time base, and a step longer than
+``max_gap`` between stamps (a restarted hardware node, a stopped process, lost samples) is not
+integrated: after an e-stop, a restart or a SIGSTOP the law resumes with the integral it had.
+In the loop process (below) the node sees the loop's record flags instead: while the records
+are not ``commanded`` (e-stop, watchdog, heartbeat, drive off) it writes ``hold`` into the law
+mailbox, and it renews a lease every 10 ms while it drains records, so a stopped or hung node
+(whose heartbeat the loop then misses) also holds the law's integral after ``max_gap``.
+
+/diagnostics (diagnostic_msgs/DiagnosticArray, one status ``<node name>: control``, every
+second and at once when it changes): OK ``controlling`` / ``not active``; WARN ``no joint
+states for X s`` when no joint state (in-process: no sample, in the loop process: no record)
+arrived for longer than ``max_state_age`` while active (the hardware node is gone, stopped or
+not publishing: no effort command is sent, which the node also logs as a throttled warning);
+WARN ``output not applied: integral held`` while the DAQ does not apply the output. Keys:
+``lifecycle_state``, ``mode``, ``joint_state_age_s``, ``joint_state_rate_hz``,
+``hardware_gone``, ``output_applied``, ``integral_held``.
 Target subscriptions are reliable/volatile, depth 10: they accept what ``ros2 topic pub``
 sends (reliable, volatile or transient-local).
 
@@ -50,7 +77,9 @@ at a time, each checked on its own: to move a wall somewhere its stiffness no lo
 lower the stiffness first or set both atomically. The geometry, the amplifier values and the
 device model (``plant.*``) are read-only. The node measures the joint-state rate from the
 stamps and warns when it is below ``control_rate_hz`` (walls checked for a faster loop than
-the real one may be unstable).
+the real one may be unstable); once measured, a ``control_rate_hz`` above it (over 0.9) is
+refused, and every change of ``control_rate_hz`` or another ``passivity.*`` value re-runs the
+passivity check of the effects already accepted, so no parameter defeats that guard.
 
 In-process (``PidControllerNode(..., inprocess=True)``, used by haptic_loop_node): no
 ``/joint_states`` subscription and no ``/fivebar/effort_command`` publisher; the DAQ's I/O
@@ -86,8 +115,10 @@ import math
 import threading
 import time
 
-from fivebar_kinematics.checks import one_line
-from fivebar_kinematics.joint_state import parse_joint_state
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from fivebar_description.urdf import BASE_FRAME
+from fivebar_kinematics.checks import one_line, short_repr
+from fivebar_kinematics.joint_state import check_joint_arrays, parse_joint_state
 from fivebar_kinematics.params import RIG_SPEC
 from fivebar_kinematics.rig import JOINT_NAMES
 from fivebar_msgs.msg import ControllerState
@@ -120,6 +151,45 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
 
 #: How far below control_rate_hz the measured joint-state rate may fall before a warning.
 RATE_WARN_FRACTION = 0.9
+
+#: Period (s) of the hardware watch (no joint states for max_state_age) and of /diagnostics.
+WATCH_PERIOD = 0.05
+DIAGNOSTICS_PERIOD = 1.0
+
+#: The frames a target or force command may be given in (the node does not transform).
+ACCEPTED_FRAMES = ('', BASE_FRAME)
+
+
+def frame_refused(frame_id):
+    """Return why a message's ``frame_id`` is refused ('' when it is the base frame or empty)."""
+    frame = frame_id[1:] if frame_id.startswith('/') else frame_id
+    if frame in ACCEPTED_FRAMES:
+        return ''
+    return (f'frame_id {short_repr(frame_id)} is not {BASE_FRAME!r} (or empty): the controller '
+            'does not transform, give it in the base frame')
+
+
+def effort_of(names, efforts):
+    """
+    Return the applied torques (theta1, theta2) of a joint state's effort array, or None.
+
+    None when the message carries no (or a malformed) effort array: the controller then
+    cannot tell whether its output was applied and assumes it was. ``names`` were checked by
+    ``parse_joint_state`` already.
+    """
+    try:
+        check_joint_arrays(effort=efforts)
+    except ValueError:
+        return None
+    names = list(names)
+    if len(efforts) != len(names):
+        return None
+    try:
+        values = [float(efforts[names.index(joint)]) for joint in JOINT_NAMES]
+    except (ValueError, TypeError):
+        return None
+    return values if all(map(math.isfinite, values)) else None
+
 
 _SUCCESS = TransitionCallbackReturn.SUCCESS
 _FAILURE = TransitionCallbackReturn.FAILURE
@@ -173,6 +243,16 @@ class PidControllerNode(LifecycleNode):
         self._law_blob = None
         self._law_targets = {0: None}  # target_seq -> Cartesian target (or None)
         self._law_lock = threading.Lock()  # serialises the mailbox writes
+        self._lease_next = 0.0
+        self._commanded = 0  # the record flag bit 'commanded' (attach_loop)
+        # the hardware watch and /diagnostics
+        self._last_sample = None  # time.monotonic() of the last joint state / sample / record
+        self._gone = False
+        self._held = False
+        self._diag_next = 0.0
+        self._diag_key = None
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._watch_timer = self.create_timer(WATCH_PERIOD, self._watch)
 
     @staticmethod
     def _rig_values(values):
@@ -225,10 +305,13 @@ class PidControllerNode(LifecycleNode):
         with self._lock:
             self.core.reset()
             self._stamps.clear()
+            self._rate = math.nan  # measured again (control_rate_hz is checked against it)
             self._zero_pending = False
+            self._last_sample = time.monotonic()  # the hardware watch counts from here
+            self._gone = self._held = False
             self._active = True
         self._send_law(epoch=self._law.epoch + 1, active=True, force=(0.0, 0.0),
-                       target=(loop_law.TARGET_NONE, None, None))
+                       target=(loop_law.TARGET_NONE, None, None), hold=False)
         # (no rate warning in the first 2 s: the first window includes the DAQ's start-up)
         self._rate_warn_next = time.monotonic() + 2.0
         self.get_logger().info(f'controller active: mode {self.core.mode}, no target yet')
@@ -360,6 +443,13 @@ class PidControllerNode(LifecycleNode):
     def _validate(self, changes, values):
         """Refuse (ValueError with the reason) a change the spec alone cannot judge."""
         PidConfig.from_values(values, values['torque_limit']).validate(2)
+        rate = self._rate
+        if 'control_rate_hz' in changes and self._active and math.isfinite(rate) and \
+                values['control_rate_hz'] > rate / RATE_WARN_FRACTION:
+            raise ValueError(
+                f'control_rate_hz = {values["control_rate_hz"]:g} Hz is above the measured '
+                f'joint-state rate {rate:.1f} Hz (over {RATE_WARN_FRACTION:g}): the passivity '
+                'check must not assume a faster loop than the real one')
         haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
         self._checked = None
         if haptic and self.haptics is not None:
@@ -388,6 +478,7 @@ class PidControllerNode(LifecycleNode):
                         core.set_pid_config(PidConfig.from_values(values, core.torque_limit))
                     core.set_approach(values['approach'], values['approach_speed'])
                     core.set_switch_time(values['switch_time'])
+                    core.set_force_command_timeout(values['force_command_timeout'])
                     switched = values['mode'] != core.mode
                     if switched:
                         core.set_mode(values['mode'])
@@ -401,7 +492,8 @@ class PidControllerNode(LifecycleNode):
             self.get_logger().info(
                 'haptics changed: ' + ', '.join(f'{k}={v}' for k, v in haptic.items()))
         if switched:
-            self.get_logger().info(f'mode switched to {values["mode"]}')
+            self._send_law(force=(0.0, 0.0))  # the switch zeroed the force command
+            self.get_logger().info(f'mode switched to {values["mode"]}: force command zeroed')
 
     # -------------------------------------------------------------- targets
     def _inactive(self, what):
@@ -416,6 +508,11 @@ class PidControllerNode(LifecycleNode):
         x, y = msg.point.x, msg.point.y
         if not (math.isfinite(x) and math.isfinite(y)):
             self.get_logger().warning(f'target rejected: not finite ({x}, {y})')
+            return
+        why = frame_refused(msg.header.frame_id)
+        if why:
+            self.get_logger().warning(f'target rejected: {why}; keeping the previous target',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
             return
         if self._inactive('target'):
             return
@@ -451,12 +548,19 @@ class PidControllerNode(LifecycleNode):
         self.get_logger().info(f'new joint target ({q[0]:.2f}, {q[1]:.2f}) deg')
 
     def _on_force(self, msg):
+        why = frame_refused(msg.header.frame_id)
+        if why:
+            self.get_logger().warning(f'force command rejected: {why}; the force is unchanged',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
         if self._inactive('force command'):
             return
         with self._lock:
             ok, why = self.core.set_force_command((msg.wrench.force.x, msg.wrench.force.y))
             force = self.core.force_command
-        self._send_law(force=(float(force[0]), float(force[1])))
+        # force_seq: a repeated command renews the force in the law (its age restarts)
+        self._send_law(force=(float(force[0]), float(force[1])),
+                       force_seq=self._law.force_seq + 1)
         if not ok:
             self.get_logger().warning(f'force command rejected: {why}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
@@ -466,6 +570,7 @@ class PidControllerNode(LifecycleNode):
         """Run one control cycle and publish the effort command and the controller state."""
         if not self._active:
             return
+        self._last_sample = time.monotonic()
         self._measure_rate(msg.header.stamp)
         try:
             step = self._control(msg)
@@ -493,15 +598,19 @@ class PidControllerNode(LifecycleNode):
                 return None
             stamp = sample.stamp if sample.stamp is not None else \
                 self.get_clock().now().to_msg()
+            self._last_sample = time.monotonic()
             self._measure_rate(stamp)
             try:
-                step = self._control_arrays(stamp, sample.position, sample.velocity)
+                # sample.effort: the torques the DAQ applied in the previous cycle
+                step = self._control_arrays(stamp, sample.position, sample.velocity,
+                                            getattr(sample, 'effort', None))
             except Exception as exc:  # noqa: B902  (a sample must never bring the loop down)
                 self.get_logger().error(f'control cycle failed, zero torque: '
                                         f'{type(exc).__name__}: {exc}',
                                         throttle_duration_sec=WARN_THROTTLE_S)
                 step = self.core.zero(reason=str(exc))
             torque = np.array(step.torque, dtype=float)
+            self._held = step.held
             self._cycles += 1
             publish = self._cycles % self._decimation == 0
             state_pub = self._state_pub
@@ -527,6 +636,7 @@ class PidControllerNode(LifecycleNode):
         self._law_fields = (fields['stamp_sec'], fields['stamp_nsec'], fields['q0'],
                             fields['q1'], fields['v0'], fields['v1'], fields['flags'],
                             fields['law0'], int(flags['final']))
+        self._commanded = int(flags['commanded'])
         self._law_write = write
         self._send_law()
 
@@ -584,18 +694,40 @@ class PidControllerNode(LifecycleNode):
         core = self.core
         if publisher is None or core is None:
             return
-        sec, nsec, _, _, _, _, flags, _, final = self._law_fields
+        sec, nsec, _, _, _, _, flags, law0, final = self._law_fields
         decimation = self._decimation
+        applied = None
         try:
             for row in drained.records.tolist():
                 self._measure_rate_ns(int(row[sec]) * 1_000_000_000 + int(row[nsec]))
                 self._cycles += 1
-                if self._cycles % decimation or int(row[flags]) & final:
+                bits = int(row[flags])
+                if not bits & final and int(row[law0]) & 3 != loop_law.MODE_OFF:
+                    applied = bool(bits & self._commanded)
+                if self._cycles % decimation or bits & final:
                     continue
                 self._publish_record(row, core, publisher)
         except Exception as exc:  # noqa: B902  (e.g. a publisher destroyed by a cleanup)
             self.get_logger().warning(f'controller_state not published: {one_line(exc)}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
+        self._last_sample = time.monotonic()
+        self._renew_law(applied)
+
+    def _renew_law(self, applied):
+        """
+        Tell the law whether the loop applied its output, and renew its lease (drain thread).
+
+        ``applied``: the ``commanded`` flag of the newest record the law was on in (None: no
+        such record in the batch). A change of ``hold`` is written at once; otherwise the
+        mailbox is re-written every :data:`~fivebar_controller.loop_law.LEASE_PERIOD`.
+        """
+        hold = self._law.hold if applied is None else not applied
+        now = time.monotonic()
+        if hold == self._law.hold and now < self._lease_next:
+            return
+        self._lease_next = now + loop_law.LEASE_PERIOD
+        self._held = hold
+        self._send_law(hold=hold, lease=self._law.lease + 1)
 
     def _publish_record(self, row, core, publisher):
         """Fill the controller state of one loop record (sample + law report) and publish."""
@@ -687,9 +819,12 @@ class PidControllerNode(LifecycleNode):
             self.get_logger().warning(f'joint state rejected, zero torque: {exc}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return self.core.zero(reason=str(exc))
-        return self._control_arrays(msg.header.stamp, theta, theta_dot)
+        step = self._control_arrays(msg.header.stamp, theta, theta_dot,
+                                    effort_of(msg.name, msg.effort))
+        self._held = step.held
+        return step
 
-    def _control_arrays(self, stamp_msg, theta, theta_dot):
+    def _control_arrays(self, stamp_msg, theta, theta_dot, effort=None):
         stamp = Time.from_msg(stamp_msg)
         age = (self.get_clock().now() - stamp).nanoseconds * 1e-9
         if age > self._max_age:
@@ -697,7 +832,80 @@ class PidControllerNode(LifecycleNode):
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return self.core.zero(theta, theta_dot if theta_dot is not None else (0.0, 0.0),
                                   reason=f'stale joint state ({age:.3f} s)')
-        return self.core.update(stamp.nanoseconds * 1e-9, theta, theta_dot)
+        return self.core.update(stamp.nanoseconds * 1e-9, theta, theta_dot, effort)
+
+    # -------------------------------------------------------------- hardware watch
+    @property
+    def hardware_gone(self):
+        """Return whether no joint state arrived for longer than max_state_age while active."""
+        return self._gone
+
+    @property
+    def integral_held(self):
+        """Return whether the last cycle held the integral (the output was not applied)."""
+        return self._held
+
+    def joint_state_age(self):
+        """Return the time since the last joint state (s; NaN before the first activation)."""
+        last = self._last_sample
+        return math.nan if last is None else time.monotonic() - last
+
+    def _watch(self):
+        """Timer: detect the hardware gone (warn, throttled) and publish /diagnostics."""
+        try:
+            age = self.joint_state_age()
+            gone = self._active and age > self._max_age
+            if gone:
+                self.get_logger().warning(
+                    f'no joint states for {age:.2f} s (max_state_age {self._max_age:g} s): the '
+                    'hardware node is gone, stopped or not publishing; no effort command is '
+                    'sent', throttle_duration_sec=WARN_THROTTLE_S)
+            elif self._gone:
+                self.get_logger().info('joint states are back')
+            self._gone = gone
+            status = self.diagnostic_status()
+            key = (status.level, status.message.split(':')[0])
+            now = time.monotonic()
+            if key != self._diag_key or now >= self._diag_next:
+                self._diag_key = key
+                self._diag_next = now + DIAGNOSTICS_PERIOD
+                array = DiagnosticArray()
+                array.header.stamp = self.get_clock().now().to_msg()
+                array.status = [status]
+                self._diag_pub.publish(array)
+        except Exception as exc:  # noqa: B902  (a timer must never kill the executor)
+            self.get_logger().warning(f'hardware watch failed: {one_line(exc)}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+
+    def diagnostic_status(self):
+        """Return the controller's DiagnosticStatus (see the module docstring)."""
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: control'
+        status.hardware_id = 'fivebar'
+        age = self.joint_state_age()
+        core = self.core
+        label = self.state_label
+        if not self._active:
+            level, message = DiagnosticStatus.OK, f'not active ({label}): no effort command'
+        elif self._gone:
+            level, message = DiagnosticStatus.WARN, (
+                f'no joint states for {age:.2f} s (max_state_age {self._max_age:g} s): '
+                'hardware gone or stopped, no effort command')
+        elif self._held:
+            level, message = DiagnosticStatus.WARN, (
+                'output not applied (e-stop, watchdog or DAQ inactive): integral held')
+        else:
+            level, message = DiagnosticStatus.OK, 'controlling'
+        status.level, status.message = level, message
+        values = {'lifecycle_state': label,
+                  'mode': core.mode if core is not None else '',
+                  'joint_state_age_s': f'{age:.3f}',
+                  'joint_state_rate_hz': f'{self._rate:.1f}',
+                  'hardware_gone': str(self._gone).lower(),
+                  'output_applied': str(not self._held).lower(),
+                  'integral_held': str(self._held).lower()}
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
 
     def _publish(self, stamp, step):
         if self._effort_pub is not None:

@@ -1,6 +1,7 @@
 """Controller core: modes, targets, bad samples, bumpless switching, haptic settings (no ROS)."""
 
 import dis
+import gc
 import math
 import os
 import sys
@@ -544,6 +545,8 @@ def _traced(fn, *args):
         if event == 'c_call':
             c_calls.add(arg)
 
+    enabled = gc.isenabled()
+    gc.disable()  # a collection would run other packages' gc callbacks inside the trace
     sys.settrace(trace)
     sys.setprofile(profile)
     try:
@@ -551,6 +554,8 @@ def _traced(fn, *args):
     finally:
         sys.settrace(None)
         sys.setprofile(None)
+        if enabled:
+            gc.enable()
     return opcodes, codes, c_calls
 
 

@@ -66,7 +66,7 @@ def test_settings_round_trip_exactly():
     assert all(0.0 <= v < 2.0 ** 48 and v == int(v) for v in blob[1:])
     values = [0.0] * L.HEADER_SLOTS
     values[0] = L.LAYOUT
-    values[12:] = blob
+    values[L.HEADER_SLOTS - 1:] = blob
     decoded = L.decode_settings(values)
     assert decoded == json.loads(json.dumps(settings)) and decoded['kp'] == 0.1 + 0.2
     assert decoded['wall.normal'] == [0.6, -0.8]
@@ -83,13 +83,13 @@ def test_params_round_trip_and_other_layouts_are_ignored():
     assert L.decode_params(mailbox(inactive)) == inactive
     assert L.decode_params(mailbox(inactive)).settings is None
     assert L.decode_params((0.0,) * SLOTS) is None  # never written
-    assert L.decode_params((2.0,) + (0.0,) * (SLOTS - 1)) is None  # another layout
+    assert L.decode_params((L.LAYOUT + 1.0,) + (0.0,) * (SLOTS - 1)) is None  # another layout
     assert L.decode_params((L.LAYOUT,) * 5) is None  # too short
 
 
 def test_a_blob_that_does_not_fit_or_is_not_an_integer_is_refused():
     values = list(mailbox(active()))
-    values[12] = 6.0 * SLOTS  # longer than the slots
+    values[L.HEADER_SLOTS - 1] = 6.0 * SLOTS  # longer than the slots
     with pytest.raises(ValueError, match='does not fit'):
         L.decode_settings(values)
     values = list(mailbox(active()))
@@ -176,7 +176,9 @@ def run_both(law, ref, params, chunk):
     """Feed one chunk of samples to both; return the law's reports and the reference steps."""
     law.set_params(mailbox(params))
     reports, steps = [], []
-    for t, q1, q2, v1, v2 in chunk:
+    for k, (t, q1, q2, v1, v2) in enumerate(chunk):
+        if k and not k % 10:
+            law.set_params(mailbox(params))  # the node's lease renewal (LEASE_PERIOD)
         out = law.compute(t, q1, q2, v1, v2)
         step = ref.update(t, (q1, q2), (v1, v2))
         assert out[0] == step.torque[0] and out[1] == step.torque[1], (t, out, step.torque)
