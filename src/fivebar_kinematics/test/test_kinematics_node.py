@@ -439,6 +439,27 @@ def test_bad_joint_states_are_ignored_with_one_warning(node_proc, listener):
     assert node_proc.log().count('joint state ignored') == 1, node_proc.log()
 
 
+def test_an_oversized_joint_state_is_refused_by_length_with_a_short_warning(node_proc, listener):
+    # 10^5 joints: refused by the length of its arrays before any conversion; the warning is
+    # one line under 300 characters (it used to carry the whole array); valid joint states
+    # sent alongside keep their end-effector answers
+    huge = 100_000
+    oversized = listener.joint_state(3500, [f'j{i}' for i in range(huge)], [0.0] * huge)
+
+    def warned():
+        return any(f'{huge} elements' in line for line in node_proc.log().splitlines())
+    # the warning is throttled (5 s): send until the node says it
+    assert listener.publish_until(oversized, warned), node_proc.log()[-2000:]
+    for k in range(5):
+        listener.pub.publish(oversized)
+        good = listener.joint_state(3510 + k, ['theta1', 'theta2'], [DEG(90), DEG(90)])
+        assert listener.publish_until(good, lambda: listener.point_for(3510 + k) is not None)
+    assert listener.point_for(3500) is None
+    lines = [line for line in node_proc.log().splitlines() if 'joint state ignored' in line]
+    assert lines and max(len(line) for line in lines) < 300, max(len(line) for line in lines)
+    assert node_proc.alive()
+
+
 # ---------------------------------------------------------------------- parameters
 def set_parameters(node, params, atomically=False, target='/kinematics_node'):
     """Set parameters of node ``target``; return the list of SetParametersResult."""
