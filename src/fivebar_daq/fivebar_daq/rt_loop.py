@@ -762,6 +762,8 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
             core.request_stop(reason)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    if _EARLY:
+        holder['reason'] = f'{_EARLY[0]} received'
     seam = LoopSeam.attach(seam_name, untrack=False)
     counters = seam.counters
     counters.set('pid', os.getpid())
@@ -831,15 +833,34 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
     return 1 if fault else 0
 
 
+#: Signals blocked while the loop process is spawned (the child inherits the mask).
+_START_BLOCKED = {signal.SIGINT, signal.SIGTERM}
+#: Signals the child received between leaving the node's group and loop_main's handlers.
+_EARLY: list = []
+
+
 def _child(seam_name: str, config: LoopConfig, parent_pid: int, notify=None) -> None:
     # A process group of its own: a terminal's Ctrl+C (or a killpg of the node's group) goes
     # to the node, which stops the loop in order; a node that dies is noticed by the
     # parent check of every cycle, a hung one by the heartbeat.
+    # SIGINT and SIGTERM arrive blocked (LoopProcess.start): one sent to the node's group while
+    # this process was still booting in it is pending; drop it (ignore, then unblock) before
+    # loop_main installs the handlers that stop the loop safely.
     try:
         os.setpgid(0, 0)
     except OSError:
         pass
+    for sig in _START_BLOCKED:
+        signal.signal(sig, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _START_BLOCKED)
+    for sig in _START_BLOCKED:  # from here on a signal is meant for this process: honour it
+        signal.signal(sig, _early_signal)
     sys.exit(loop_main(seam_name, config, parent_pid, notify))
+
+
+def _early_signal(signum, frame) -> None:
+    """Remember a SIGINT/SIGTERM received before loop_main took over the handlers."""
+    _EARLY.append(signal.Signals(signum).name)
 
 
 # --------------------------------------------------------------------------- parent
@@ -908,9 +929,13 @@ class LoopProcess:
         # child must import only the loop, so it is shown a bare __main__ while it is launched.
         main = sys.modules.get('__main__')
         sys.modules['__main__'] = types.ModuleType('__main__')
+        # Until the child has left the node's process group, a Ctrl+C or a killpg of that group
+        # would kill it mid-boot: it starts with SIGINT/SIGTERM blocked (see _child).
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _START_BLOCKED)
         try:
             self._process.start()
         finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             if main is not None:
                 sys.modules['__main__'] = main
             if self._writer is not None:  # the child has its copy: EOF once it is gone

@@ -520,3 +520,44 @@ def test_node_stopped_the_heartbeat_zeroes_and_the_samples_are_kept(client, tmp_
         assert proc.stop(signal.SIGTERM) == 0, proc.log()
         assert OUTPUTS_SAFE in proc.log()
     client.stop_stream()
+
+
+def _loop_children(pid):
+    """Return the spawned multiprocessing children of ``pid`` (not its resource tracker)."""
+    out = []
+    try:
+        with open(f'/proc/{pid}/task/{pid}/children', encoding='ascii') as stream:
+            children = [int(p) for p in stream.read().split()]
+        for child in children:
+            with open(f'/proc/{child}/cmdline', 'rb') as stream:
+                if b'spawn_main' in stream.read():
+                    out.append(child)
+    except (FileNotFoundError, ProcessLookupError):
+        pass
+    return out
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_group_signal_while_the_loop_boots_stops_everything_cleanly(client, sig):
+    """
+    Ctrl+C (or a killpg) of the node's group while its loop process is still booting in it.
+
+    The loop is spawned with SIGINT/SIGTERM blocked and leaves the group first, so the signal
+    does not kill it mid-boot (configure would fail, exit status 1): the node stops it in order.
+    """
+    client.stop_stream()
+    client.clear()
+    with testing.NodeProcess() as proc:
+        proc.start('fivebar_daq', NODE, params={'rate_hz': 200.0})
+        assert testing.wait_for(lambda: _loop_children(proc.pid) or not proc.alive(),
+                                START_TIMEOUT, 0.0), proc.log()
+        (child,) = _loop_children(proc.pid)
+        os.killpg(proc.pid, sig)  # the loop is at most a few ms into its boot
+        assert testing.wait_for(lambda: not proc.alive(), 30.0), proc.log()
+        log = proc.log()
+        assert proc.returncode == 0, log
+        assert OUTPUTS_SAFE in log and 'Traceback' not in log, log
+        assert 'configure failed' not in log, log
+        assert testing.wait_for(lambda: not os.path.exists(f'/proc/{child}/cmdline')
+                                or open(f'/proc/{child}/stat').read().rsplit(')', 1)[1]
+                                .split()[0] == 'Z', 10.0)
