@@ -7,19 +7,24 @@ apply, the lifecycle transitions and :meth:`PidControllerNode.control_sample`, a
 when the context is already gone.
 """
 
+import time
 from types import SimpleNamespace
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from fivebar_controller.params import CONTROLLER_SPEC
-from fivebar_controller.pid_controller_node import PidControllerNode
-from fivebar_kinematics.rig import HOME_ANGLES, THESIS_STEP_TARGET
+from fivebar_controller.pid_controller_node import frame_refused, PidControllerNode
+from fivebar_kinematics.rig import HOME_ANGLES, JOINT_NAMES, THESIS_STEP_TARGET
 from fivebar_parameters.spec import ParameterError
 from fivebar_testing import harness as testing
+from geometry_msgs.msg import PointStamped, WrenchStamped
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 
 SUCCESS = TransitionCallbackReturn.SUCCESS
 
@@ -127,3 +132,132 @@ def test_the_way_out_never_raises_when_the_context_is_gone(context):
     node.publish_zero('test')  # logs instead of raising
     node.stop()
     node.destroy_node()
+
+
+def _point(x, y, frame):
+    msg = PointStamped()
+    msg.header.frame_id = frame
+    msg.point.x, msg.point.y = float(x), float(y)
+    return msg
+
+
+def test_a_target_or_force_in_another_frame_is_refused_with_the_reason(context):
+    node = _node(context, default_mode='force')
+    try:
+        assert node.autostart()
+        core = node.core
+        node._on_target(_point(*THESIS_STEP_TARGET, 'fivebar_base'))
+        assert core.target_point == THESIS_STEP_TARGET
+        node._on_target(_point(0.05, 0.15, 'world'))  # refused: the target stays
+        assert core.target_point == THESIS_STEP_TARGET
+        for frame in ('', '/fivebar_base'):
+            node._on_target(_point(0.05, 0.15, frame))
+            assert core.target_point == (0.05, 0.15)
+            node._on_target(_point(*THESIS_STEP_TARGET, 'fivebar_base'))
+        assert 'world' in frame_refused('world') and 'fivebar_base' in frame_refused('world')
+        assert frame_refused('x' * 10**5).count('x') < 100  # a bounded reason
+        wrench = WrenchStamped()
+        wrench.header.frame_id = 'tool'
+        wrench.wrench.force.x = 0.3
+        node._on_force(wrench)
+        assert np.all(core.force_command == 0.0)
+        wrench.header.frame_id = 'fivebar_base'
+        node._on_force(wrench)
+        assert core.force_command[0] == 0.3
+    finally:
+        node.stop()
+        node.destroy_node()
+
+
+def test_hardware_gone_is_warned_and_reported_in_diagnostics(context):
+    node = _node(context, {'max_state_age': 0.05})
+    probe = rclpy.create_node('diag_probe', context=context)
+    statuses = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda m: statuses.extend(m.status), 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    mine = f'{node.get_name()}: control'
+
+    def spin_until(predicate, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not predicate():
+            executor.spin_once(timeout_sec=0.02)
+        return predicate()
+
+    def latest():
+        own = [s for s in statuses if s.name == mine]
+        return own[-1] if own else None
+
+    try:
+        assert spin_until(lambda: latest() is not None)
+        assert latest().level == DiagnosticStatus.OK and 'not active' in latest().message
+        assert node.autostart()
+        assert spin_until(lambda: node.hardware_gone)  # no joint states at all
+        assert spin_until(lambda: latest().level == DiagnosticStatus.WARN)
+        status = latest()
+        assert 'no joint states' in status.message
+        values = {kv.key: kv.value for kv in status.values}
+        assert values['hardware_gone'] == 'true' and float(values['joint_state_age_s']) > 0.05
+        msg = JointState()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.name, msg.position, msg.velocity = list(JOINT_NAMES), list(HOME_ANGLES), [0.0, 0.0]
+        msg.effort = [0.0, 0.0]
+        seen = len(statuses)
+        node._on_joint_state(msg)
+        node._watch()  # right after a joint state: back, and published at once (a change)
+        assert not node.hardware_gone
+        assert spin_until(lambda: any(s.name == mine and s.message == 'controlling'
+                                      for s in statuses[seen:]), 5.0)
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.stop()
+        node.destroy_node()
+
+
+def test_control_rate_above_the_measured_rate_is_refused(context):
+    node = _node(context, inprocess=True)
+    try:
+        assert node.autostart()
+        start = node.get_clock().now().nanoseconds
+        for k in range(201):  # 200 Hz stamps
+            ns = start + k * 5_000_000
+            stamp = SimpleNamespace(sec=ns // 10**9, nanosec=ns % 10**9)
+            node._measure_rate(stamp)
+        assert abs(node.measured_rate_hz - 200.0) < 1e-6
+        refused = node.set_parameters([Parameter('control_rate_hz', value=1000.0)])[0]
+        assert not refused.successful and 'measured joint-state rate 200.0 Hz' in refused.reason
+        assert node.set_parameters([Parameter('control_rate_hz', value=210.0)])[0].successful
+        refused = node.set_parameters([Parameter('control_rate_hz', value=1e308)])[0]
+        assert not refused.successful
+    finally:
+        node.stop()
+        node.destroy_node()
+
+
+def test_the_output_not_applied_holds_the_integral_in_process(context):
+    node = _node(context, inprocess=True)
+    try:
+        assert node.autostart()
+        ok, why = node.core.set_target_point(THESIS_STEP_TARGET)
+        assert ok, why
+        torque = node.control_sample(_sample())
+        assert not node.integral_held
+        zero = SimpleNamespace(stamp=None, position=np.array(HOME_ANGLES),
+                               velocity=np.zeros(2), effort=np.zeros(2))
+        integral = None
+        for _ in range(20):  # the DAQ applied nothing (e-stop): held
+            node.control_sample(zero)
+            assert node.integral_held
+            integral = node.core.pid.integral if integral is None else integral
+            np.testing.assert_array_equal(node.core.pid.integral, integral)
+        applied = SimpleNamespace(stamp=None, position=np.array(HOME_ANGLES),
+                                  velocity=np.zeros(2), effort=np.array(torque))
+        node.control_sample(applied)
+        assert not node.integral_held
+        assert node.diagnostic_status().level == DiagnosticStatus.OK
+    finally:
+        node.stop()
+        node.destroy_node()

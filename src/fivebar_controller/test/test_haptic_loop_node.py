@@ -412,6 +412,32 @@ def test_estop_zeroes_the_output_and_reset_resumes(graph):
     assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.joints[-1].effort), 10)
 
 
+def test_estop_holds_the_integral_of_the_law_in_the_loop(graph):
+    """Issue #12: the node sees the records' flags and holds the law's integral (hold)."""
+    probe, procs = graph
+    assert probe.trigger(probe.reset_client).success
+    assert drive(probe, point=(0.0, 0.13)), procs[0].log()[-2000:]
+
+    def carried():
+        return bool(probe.states) and abs(probe.states[-1].target.x - 0.03) < 1e-9
+
+    assert testing.republish_until(probe.node, lambda: probe.publish_target(0.03, 0.10),
+                                   carried, 10)  # a new target: an error while it moves
+    assert probe.trigger(probe.estop_client).success
+    since = probe.now()
+    joints, states = probe.window(1.0, since=since + 0.05)  # after the node saw the flags
+    assert len(states) > 200 and all(v == 0.0 for m in joints for v in m.effort)
+    error = max(abs(v) for s in states for v in s.error)
+    assert error > 0.01  # rad: the law asks for torque all along
+    first, last = np.array(states[0].integral), np.array(states[-1].integral)
+    # held: float32 in the record, nothing of the 0.95 s (before: 0.95 s x error)
+    np.testing.assert_allclose(last, first, rtol=1e-6, atol=1e-9)
+    assert any('integral held' in d.message for m in probe.diagnostics for d in m.status
+               if d.name == f'{NODE}: control')
+    assert probe.trigger(probe.reset_client).success
+    assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.joints[-1].effort), 10)
+
+
 def test_deactivated_controller_leaves_the_output_to_the_daq_and_resumes(graph):
     probe, procs = graph
     assert drive(probe)
