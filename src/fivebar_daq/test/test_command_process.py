@@ -30,6 +30,7 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 NODE = 'fake_hardware_node'
@@ -58,6 +59,9 @@ class Client:
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.command_pub = self.node.create_publisher(JointState, '/fivebar/effort_command',
+                                                      qos)
+        # hostile messages come from a writer of their own (another controller, a fuzzer)
+        self.hostile_pub = self.node.create_publisher(JointState, '/fivebar/effort_command',
                                                       qos)
         self.force_pub = self.node.create_publisher(WrenchStamped, '/fivebar/external_force', 10)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -122,14 +126,15 @@ class Client:
         msg.effort = [float(e) for e in efforts]
         self.command_pub.publish(msg)
 
-    def stream(self, make, rate):
+    def stream(self, make, rate, hostile=False):
         """Publish ``make()`` at ``rate`` from a thread until `stop_streams`."""
         stop = threading.Event()
+        pub = self.hostile_pub if hostile else self.command_pub
 
         def run():
             msg = make()
             while not stop.is_set():
-                self.command_pub.publish(msg)
+                pub.publish(msg)
                 stop.wait(1.0 / rate)
 
         thread = threading.Thread(target=run, daemon=True)
@@ -155,7 +160,8 @@ class Client:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
-        self.node = self.executor = self.command_pub = self.force_pub = None
+        self.node = self.executor = self.command_pub = self.hostile_pub = None
+        self.force_pub = None
         gc.collect()
 
 
@@ -167,10 +173,12 @@ def _command(efforts, names=('theta1', 'theta2')):
 
 
 def _oversized():
+    """Return a 10^5-joint command, serialized once (publishing bytes costs this process no
+    conversion: its own GIL stays free for the valid stream)."""
     msg = JointState()
     msg.name = [f'joint{i}' for i in range(HUGE)]
     msg.effort = [0.01] * HUGE
-    return msg
+    return serialize_message(msg)
 
 
 @pytest.fixture(scope='module')
@@ -213,7 +221,7 @@ def test_oversized_commands_are_refused_by_length_and_valid_ones_keep_the_output
         trips = client.fresh_counter('watchdog_trips')
         rejected = client.fresh_counter('commands_rejected')
         # 10^5-element commands at 20 Hz for 3 s alongside the 200 Hz valid ones
-        client.stream(_oversized, rate=20.0)
+        client.stream(_oversized, rate=20.0, hostile=True)
         t0 = time.monotonic()
         assert testing.wait_for(lambda: time.monotonic() - t0 > 3.0
                                 and client.fresh_counter('commands_rejected') >= rejected + 20,
