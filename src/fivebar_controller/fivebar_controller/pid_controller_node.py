@@ -78,7 +78,8 @@ lower the stiffness first or set both atomically. The geometry, the amplifier va
 device model (``plant.*``) are read-only. The node measures the joint-state rate from the
 stamps and warns when it is below ``control_rate_hz`` (walls checked for a faster loop than
 the real one may be unstable); once measured, a ``control_rate_hz`` above it (over 0.9) is
-refused, and every change of ``control_rate_hz`` or another ``passivity.*`` value re-runs the
+refused (the DAQ's rate from the median stamp step, robust to skipped samples), and every
+change of ``control_rate_hz`` or another ``passivity.*`` value re-runs the
 passivity check of the effects already accepted, so no parameter defeats that guard.
 
 In-process (``PidControllerNode(..., inprocess=True)``, used by haptic_loop_node): no
@@ -443,9 +444,9 @@ class PidControllerNode(LifecycleNode):
     def _validate(self, changes, values):
         """Refuse (ValueError with the reason) a change the spec alone cannot judge."""
         PidConfig.from_values(values, values['torque_limit']).validate(2)
-        rate = self._rate
-        if 'control_rate_hz' in changes and self._active and math.isfinite(rate) and \
-                values['control_rate_hz'] > rate / RATE_WARN_FRACTION:
+        rate = self.sample_rate_hz() if 'control_rate_hz' in changes and self._active \
+            else math.nan
+        if math.isfinite(rate) and values['control_rate_hz'] > rate / RATE_WARN_FRACTION:
             raise ValueError(
                 f'control_rate_hz = {values["control_rate_hz"]:g} Hz is above the measured '
                 f'joint-state rate {rate:.1f} Hz (over {RATE_WARN_FRACTION:g}): the passivity '
@@ -806,6 +807,27 @@ class PidControllerNode(LifecycleNode):
                 f'checked for control_rate_hz = {assumed:g} Hz: set control_rate_hz to the '
                 'real rate (walls rendered slower than checked may be unstable)',
                 throttle_duration_sec=10.0)
+
+    def sample_rate_hz(self):
+        """
+        Return the DAQ's sample rate from the recent stamps (Hz; NaN with fewer than 50).
+
+        1 / the median stamp step: the rate the DAQ samples at even when this node skips some
+        samples (depth 1 on a loaded machine); what ``control_rate_hz`` may not exceed.
+        """
+        for _ in range(3):  # the drain thread may append meanwhile (law in the loop)
+            try:
+                stamps = np.array(self._stamps, dtype=float)
+                break
+            except RuntimeError:
+                continue
+        else:
+            return math.nan
+        if stamps.size < 50:
+            return math.nan
+        steps = np.diff(stamps)
+        steps = steps[steps > 0]
+        return 1e9 / float(np.median(steps)) if steps.size else math.nan
 
     @property
     def measured_rate_hz(self):

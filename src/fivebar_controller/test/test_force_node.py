@@ -46,6 +46,8 @@ WALL = {'wall.normal': [0.0, 1.0], 'wall.offset': 0.17, 'wall.stiffness': 10.0,
 PUSH = 0.35  # N, the hand's push into the wall: F/K = 35 mm
 SPRING = {'spring.anchor': [0.04, 0.16], 'spring.stiffness': 4.0, 'spring.damping': 0.01}
 SPRING_PUSH = 0.15  # N
+#: How often the probe re-sends a force command it keeps (s; the timeout is 0.5 s).
+KEEP_S = 0.1
 
 
 def stamp_ns(msg):
@@ -73,15 +75,21 @@ class Probe:
         self.atomic_client = self.node.create_client(SetParametersAtomically,
                                                      f'/{NODE}/set_parameters_atomically')
         self.get_client = self.node.create_client(GetParameters, f'/{NODE}/get_parameters')
+        self._force = None  # the force command kept alive (force_command)
+        self._force_next = 0.0
 
     # -- time ------------------------------------------------------------------------------
     def spin(self, seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             rclpy.spin_once(self.node, timeout_sec=0.01)
+            self._keep_force()
 
     def spin_until(self, predicate, timeout):
-        return testing.spin_until(self.node, predicate, timeout, interval=0.01)
+        def kept():
+            self._keep_force()
+            return predicate()
+        return testing.spin_until(self.node, kept, timeout, interval=0.01)
 
     def mark(self):
         """Return the current lengths of the recordings (to slice what comes after)."""
@@ -125,9 +133,22 @@ class Probe:
             self.hand_pub.publish(self._wrench(fx, fy))
             self.spin(0.01)
 
-    def force_command(self, fx, fy):
-        """Publish the force command (N, base frame)."""
+    def force_command(self, fx, fy, keep=True):
+        """
+        Publish the force command (N, base frame); ``keep``: re-send it while spinning.
+
+        A force command expires after the controller's force_command_timeout (0.5 s, #12): a
+        user who wants a force held streams it, as this probe does every KEEP_S while it
+        spins, until a zero command (or one with ``keep`` False).
+        """
         self.force_pub.publish(self._wrench(fx, fy))
+        self._force = (fx, fy) if keep and (fx != 0.0 or fy != 0.0) else None
+        self._force_next = time.monotonic() + KEEP_S
+
+    def _keep_force(self):
+        if self._force is not None and time.monotonic() >= self._force_next:
+            self.force_pub.publish(self._wrench(*self._force))
+            self._force_next = time.monotonic() + KEEP_S
 
     def target_joints(self, theta):
         msg = JointState()
@@ -229,10 +250,12 @@ def test_out_of_bound_wall_and_bad_values_are_refused_and_change_nothing(graph):
     assert not result.successful and 'control_rate_hz = 20 Hz' in result.reason
     assert probe.get('wall.stiffness', 'wall.damping', 'wall.enabled', 'wall.normal') == before
     assert 'parameter change refused' in procs[1].log()
-    # The same pair is fine at 1 kHz: the bound scales with the rate.
-    ok = probe.set_atomically({'control_rate_hz': 1000.0, 'wall.stiffness': 60.0})
-    assert ok.successful, ok.reason
-    assert probe.set_atomically({'control_rate_hz': 200.0}).successful is False
+    # The bound scales with the rate, but the check may not assume a faster loop than the
+    # DAQ's (#12): the pair that would pass at 1 kHz is refused on this 200 Hz graph.
+    assert probe.spin_until(lambda: len(probe.states) > 300, 20)  # the rate is measured
+    refused = probe.set_atomically({'control_rate_hz': 1000.0, 'wall.stiffness': 60.0})
+    assert not refused.successful and 'measured joint-state rate' in refused.reason
+    assert probe.get('control_rate_hz', 'wall.stiffness') == [200.0, before[0]]
     back = probe.set_atomically({'wall.stiffness': before[0], 'control_rate_hz': 200.0})
     assert back.successful, back.reason
 
@@ -292,21 +315,24 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     hold = np.array([0.04, 0.15])
     force = np.array([0.5, 0.0])  # J^T F there is about (-0.03, -0.03) N·m
     assert settle_at(probe, hold), procs[1].log()[-2000:]
-    probe.force_command(*force)  # ignored in position mode
-    probe.spin(0.3)
+    probe.hand(*-force)
+    probe.spin(1.0)  # the PID takes up the hand's push
+    probe.force_command(*force, keep=False)  # sent once in position mode: ignored there
+    probe.spin(0.1)
 
-    # position -> force: from the PID's small holding torque to J^T F.
+    # position -> force: from the PID's holding torque to zero. A mode switch starts from zero
+    # force (#12): the force sent in position mode is never rendered after it.
     start = probe.mark()
     assert probe.set(mode='force')[0].successful
     probe.spin(0.3)
     states, torque = _switch_window(probe, start[0], 'force')
-    law = KIN.joint_torque(np.array(states[1].measured), force)
-    jump = float(np.max(np.abs(law - torque[0])))  # what a switch without a fade would do
+    jump = float(np.max(np.abs(torque[0])))  # what a switch without a fade would do
     steps = _steps_per_period(states, torque)
-    assert jump > 0.02
+    assert jump > 0.01, jump
     assert steps <= 0.15 * jump, (jump, steps)  # switch_time 0.1 s: 20 samples at 200 Hz
-    np.testing.assert_allclose(torque[-1], KIN.joint_torque(np.array(states[-1].measured),
-                                                            force), atol=1e-12)
+    assert all(s.force_commanded.x == 0.0 == s.force_commanded.y for s in states[1:])
+    np.testing.assert_allclose(torque[-1], 0.0, atol=1e-12)
+    probe.hand(0.0, 0.0)
 
     # force -> position: the hand holds the device against the command, then lets go as the
     # mode switches; the torque fades from J^T F to the PID's.
@@ -314,6 +340,7 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     probe.hand(*-force)
     probe.spin(1.0)  # the PID takes up the hand's push
     assert probe.set(mode='force')[0].successful
+    probe.force_command(*force)  # sent in force mode, kept alive
     probe.spin(0.5)
     theta = np.array(probe.states[-1].measured)
     probe.target_joints(theta)  # the position mode will hold where the device is

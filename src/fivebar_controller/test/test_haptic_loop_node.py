@@ -140,9 +140,14 @@ class Probe:
             self.hand_pub.publish(msg)
             self.spin(0.01)
 
+    def hardware_count(self):
+        """Return how many /diagnostics messages of the hardware node arrived."""
+        return sum(1 for m in self.diagnostics for d in m.status if d.name.endswith('I/O loop'))
+
     def last_diagnostics(self):
-        """Return the key/values of the newest /diagnostics status as a dict."""
-        return {kv.key: kv.value for kv in self.diagnostics[-1].status[0].values}
+        """Return the key/values of the hardware node's newest /diagnostics status."""
+        hardware = [d for m in self.diagnostics for d in m.status if d.name.endswith('I/O loop')]
+        return {kv.key: kv.value for kv in hardware[-1].values}
 
     def now(self):
         """Return the current ROS time (s): samples taken from here on are stamped later."""
@@ -352,12 +357,12 @@ def check_answers(before, after, cycles):
 def test_every_joint_state_is_answered_in_the_same_cycle_at_about_1khz(graph):
     probe, _ = graph
     probe.publish_target(THESIS_STEP_TARGET[0] + 0.004, THESIS_STEP_TARGET[1])  # some torque
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count, 5)
     before = probe.last_diagnostics()
     joints, states = probe.window(2.5)
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count, 5)
     after = probe.last_diagnostics()
     cycles = int(after['cycles']) - int(before['cycles'])
     assert cycles > 1500, cycles
@@ -444,11 +449,11 @@ def test_deactivated_controller_leaves_the_output_to_the_daq_and_resumes(graph):
     assert probe.transition(Transition.TRANSITION_DEACTIVATE)
     done = probe.now()
     # one zero answer, then none: the DAQ's watchdog (command_timeout 0.05 s) keeps it at zero
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count + 1, 10)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count + 1, 10)
     first = probe.last_diagnostics()
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count, 5)
     second = probe.last_diagnostics()
     assert int(second['cycles']) > int(first['cycles']) + 500
     if second.get('io') == 'process':
@@ -519,12 +524,12 @@ def test_io_thread_path_without_the_loop_process(graph):
     count = len(probe.joints)
     assert probe.spin_until(lambda: len(probe.joints) > count + 100, 30), procs[0].log()
     assert drive(probe), procs[0].log()[-2000:]
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count, 5)
     before = probe.last_diagnostics()
     probe.window(2.0)
-    count = len(probe.diagnostics)
-    assert probe.spin_until(lambda: len(probe.diagnostics) > count, 5)
+    count = probe.hardware_count()
+    assert probe.spin_until(lambda: probe.hardware_count() > count, 5)
     after = probe.last_diagnostics()
     assert 'io' not in after or after['io'] != 'process', after
     check_answers(before, after, int(after['cycles']) - int(before['cycles']))

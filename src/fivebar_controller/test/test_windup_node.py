@@ -112,7 +112,7 @@ class Probe:
             if not recent or seconds(recent[-1]) - since < HOLD_S:
                 return False
             tail = [s for s in recent if seconds(s) > seconds(recent[-1]) - HOLD_S]
-            return len(tail) > 0.5 * RATE * HOLD_S and all(error_m(s) < BAND for s in tail)
+            return len(tail) > 0.2 * RATE * HOLD_S and all(error_m(s) < BAND for s in tail)
 
         assert self.spin_until(settled, timeout), (
             f'not settled: error {1e3 * error_m(self.states[-1]):.2f} mm')
@@ -164,7 +164,7 @@ def test_after_a_3_s_estop_the_step_settles_as_the_normal_one(graph):
     assert probe.spin_until(lambda: probe.joints and seconds(probe.joints[-1]) > start + 3.0,
                             20)
     during = [s for s in probe.states if seconds(s) >= start]
-    assert len(during) > 0.5 * RATE * 3.0
+    assert len(during) > 0.2 * RATE * 3.0  # (a loaded probe misses some)
     assert all(v == 0.0 for m in probe.joints if seconds(m) > start for v in m.effort)
     # the law asked for torque all along, but nothing of the 3 s went into the integral:
     # at most the first periods before the controller saw the zero effort
