@@ -138,6 +138,7 @@ def controller_cases(kin):
 
     def everything():
         c = _force(kin, every)
+        c.set_force_command_timeout(10.0)  # the command stays for the whole 2 s replay
         c.set_force_command((0.2, -0.1))
         return c
     yield 'force, all effects + command + friction ff', everything

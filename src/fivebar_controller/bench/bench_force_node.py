@@ -80,6 +80,8 @@ def bench_cycle(cycles):
     t = 0.0
     for i, (theta, rate) in enumerate(zip(thetas.tolist(), rates.tolist())):
         t += 0.005
+        if not i % 20:  # the user streams the command (it expires after 0.5 s): untimed
+            core.set_force_command((0.1, -0.05))
         c0 = clock()
         core.update(t, theta, rate)
         times[i] = clock() - c0
