@@ -100,6 +100,7 @@ from fivebar_daq.shm import FIELD
 from fivebar_daq.params import DAQ_NODE_SPEC, FAKE_HARDWARE_SPEC
 from fivebar_kinematics import rig
 from fivebar_kinematics.checks import one_line
+from fivebar_kinematics.joint_state import check_serialized_size
 from fivebar_kinematics.params import RIG_SPEC
 from fivebar_parameters.ros import RigConsensus, SpecParameters, StopSignals
 from fivebar_parameters.spec import ParameterError, Spec
@@ -109,6 +110,7 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -696,7 +698,9 @@ class HardwareNode(LifecycleNode):
         Validate one effort command and hand it to the loop (or the I/O thread).
 
         Refused by its length before any element is converted (more than
-        ``MAX_JOINT_MESSAGE_LENGTH`` names or efforts), and rejected like NaN beyond the sanity
+        ``MAX_JOINT_MESSAGE_LENGTH`` names or efforts; given the serialized bytes of a
+        ``raw=True`` subscription, by their size before rclpy converts anything:
+        ``MAX_JOINT_MESSAGE_BYTES``), and rejected like NaN beyond the sanity
         bound (100 x the torque the voltage clamp lets through): output 0, counted, a
         throttled warning of one bounded line. An effort between the torque limit and that
         bound is a valid command: the loop clamps it and counts a saturation.
@@ -705,6 +709,12 @@ class HardwareNode(LifecycleNode):
         client = self._client
         core = self._core
         try:
+            if isinstance(msg, bytes):  # a raw subscription: refused by its size first
+                try:
+                    check_serialized_size(msg, 'effort command')
+                except ValueError as exc:
+                    raise CommandError(str(exc)) from None
+                msg = deserialize_message(msg, JointState)
             torque = parse_effort_command(msg.name, msg.effort, max_abs=bound)
         except CommandError as exc:
             if client is not None:

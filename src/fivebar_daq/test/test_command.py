@@ -106,3 +106,12 @@ def test_far_beyond_the_limit_is_rejected_between_limit_and_bound_is_a_valid_com
     # the node passes its own rig values
     with pytest.raises(CommandError, match='sanity bound 1 N·m'):
         parse_effort_command(['theta1', 'theta2'], [1.5, 0.0], max_abs=1.0)
+
+
+def test_a_serialized_message_is_refused_by_its_size():
+    from fivebar_kinematics.joint_state import check_serialized_size, MAX_JOINT_MESSAGE_BYTES
+    assert MAX_JOINT_MESSAGE_BYTES == 65536
+    assert check_serialized_size(b'x' * 84) == 84
+    with pytest.raises(ValueError, match='2400000 bytes') as info:
+        check_serialized_size(b'x' * 2_400_000, 'effort command')
+    assert len(str(info.value)) < 120

@@ -17,6 +17,7 @@ Everything waits for conditions; the rates and timeouts come from the node's par
 """
 
 import gc
+import sys
 import threading
 import time
 
@@ -37,9 +38,12 @@ NODE = 'fake_hardware_node'
 START_TIMEOUT = 30.0
 RATE_HZ = 200.0
 #: The watchdog of these tests: 4 times the default, so a test process that is itself
-#: descheduled on a loaded machine does not trip it; an executor that converts a 10^5-element
-#: message element by element and logs it whole stalls far longer than that.
+#: descheduled on a loaded machine does not trip it.
 COMMAND_TIMEOUT = 0.2
+#: ... and of the flood test: 10 times the default. Refusing a 10^5-element message costs the
+#: node rclpy's conversion of it (18 ms on this machine, quiet) and one len(); on a 2-core
+#: machine at load 10 the test's own 200 Hz publisher thread alone can pause for 200 ms.
+FLOOD_COMMAND_TIMEOUT = 0.5
 HUGE = 100_000
 LOG_LINE_LIMIT = 300
 
@@ -172,9 +176,40 @@ def _command(efforts, names=('theta1', 'theta2')):
     return msg
 
 
+#: A publisher of 10^5-joint commands in a process of its own (a fuzzer next to the
+#: controller): writing 2.4 MB samples must not cost the test's valid stream its GIL.
+FLOODER = r"""
+import sys, time
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node('command_flooder')
+pub = node.create_publisher(JointState, '/fivebar/effort_command',
+                            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+msg = JointState()
+msg.name = [f'joint{i}' for i in range(int(sys.argv[1]))]
+msg.effort = [0.01] * int(sys.argv[1])
+data = serialize_message(msg)
+period = 1.0 / float(sys.argv[2])
+print('flooding', flush=True)
+try:
+    while rclpy.ok():
+        pub.publish(data)
+        time.sleep(period)
+except KeyboardInterrupt:
+    pass
+"""
+
+
 def _oversized():
-    """Return a 10^5-joint command, serialized once (publishing bytes costs this process no
-    conversion: its own GIL stays free for the valid stream)."""
+    """
+    Return a 10^5-joint command, serialized once.
+
+    Publishing bytes costs this process no conversion: its own GIL stays free for the valid
+    stream.
+    """
     msg = JointState()
     msg.name = [f'joint{i}' for i in range(HUGE)]
     msg.effort = [0.01] * HUGE
@@ -212,25 +247,33 @@ def log_lines(proc, fragment):
 
 
 def test_oversized_commands_are_refused_by_length_and_valid_ones_keep_the_output(client):
-    with testing.NodeProcess() as proc:
-        start_node(client, proc)
+    with testing.NodeProcess() as proc, testing.NodeProcess('command_flooder') as flooder:
+        start_node(client, proc, command_timeout=FLOOD_COMMAND_TIMEOUT)
         valid = (0.01, -0.01)
         client.stream(lambda: _command(valid), rate=RATE_HZ)
         assert effort_is(client, valid), proc.log()
-        # (the watchdog tripped once at activation, before the first command)
+        # 10^5-element commands at 20 Hz alongside the 200 Hz valid ones. The first of them
+        # can stall the node's DDS reader by itself (FastDDS grows its payload pool for a
+        # 2.4 MB sample, once), so the counters are taken once the node refused the first one
+        rejected = client.fresh_counter('commands_rejected')
+        flooder.start_command([sys.executable, '-c', FLOODER, str(HUGE), '20'])
+        assert testing.wait_for(lambda: client.fresh_counter('commands_rejected') > rejected
+                                or not flooder.alive(), 60.0), (client.diagnostic_values(),
+                                                                flooder.log())
+        assert effort_is(client, valid), proc.log()
         trips = client.fresh_counter('watchdog_trips')
         rejected = client.fresh_counter('commands_rejected')
-        # 10^5-element commands at 20 Hz for 3 s alongside the 200 Hz valid ones
-        client.stream(_oversized, rate=20.0, hostile=True)
         t0 = time.monotonic()
         assert testing.wait_for(lambda: time.monotonic() - t0 > 3.0
                                 and client.fresh_counter('commands_rejected') >= rejected + 20,
                                 30.0), client.diagnostic_values()
         t1 = time.monotonic()
-        client.stop_streams()
+        assert flooder.alive(), flooder.log()
         # the refusals reached the node and each set the output to 0 until the next valid
-        # command; the watchdog (no valid command for COMMAND_TIMEOUT) never tripped
+        # command; the watchdog (no valid command for FLOOD_COMMAND_TIMEOUT) never tripped
         assert client.fresh_counter('watchdog_trips') == trips, client.diagnostic_values()
+        flooder.stop()
+        client.stop_streams()
         # /joint_states kept coming at the loop rate (the drain thread; ±10 %), and the valid
         # commands kept being applied between the refusals
         states = [msg for t, msg in client.since(t0) if t <= t1]
@@ -241,7 +284,8 @@ def test_oversized_commands_are_refused_by_length_and_valid_ones_keep_the_output
         lines = log_lines(proc, 'effort command rejected')
         assert lines, proc.log()[-2000:]
         assert max(len(line) for line in lines) < LOG_LINE_LIMIT, max(len(line) for line in lines)
-        assert any(f'{HUGE} elements' in line for line in lines), lines[:3]
+        assert any(f'{HUGE} elements' in line or 'refused by its size' in line
+                   for line in lines), lines[:3]
         assert proc.alive()
 
 
@@ -306,3 +350,29 @@ def test_a_steady_ten_kilonewton_force_leaves_the_plant_finite_and_the_node_acti
         assert 'not positive definite' not in proc.log() and 'fault' not in proc.log(), \
             proc.log()[-3000:]
         assert proc.alive()
+
+
+def test_the_callback_takes_serialized_commands_and_refuses_an_oversized_one_by_size():
+    # For a raw=True subscription (the serialized bytes: an oversized message is refused
+    # before rclpy converts 10^5 names into Python strings, 18 ms each, 1 ms as bytes); in
+    # process, with the I/O thread and the simulated backend, not started
+    from fivebar_daq.daq_node import HardwareNode, simulated_backend
+    from rclpy.parameter import Parameter
+    testing.setup_test_domain()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = HardwareNode(simulated_backend(), context=context,
+                        parameter_overrides=[Parameter('io_process', value=False)])
+    try:
+        assert node.trigger_configure() is not None and node.core is not None
+        node._on_effort_command(serialize_message(_command((0.02, -0.01))))
+        assert node.core.slot.get().torque.tolist() == [0.02, -0.01]
+        node._on_effort_command(_oversized())
+        assert node.core.slot.get().torque is None and node.core.slot.rejected == 1
+        node._on_effort_command(_command((0.01, 0.01)))  # a message object still works
+        assert node.core.slot.get().torque.tolist() == [0.01, 0.01]
+    finally:
+        node.trigger_cleanup()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        gc.collect()

@@ -17,6 +17,21 @@ import numpy as np
 #: carry a few others (e.g. a gripper), but not thousands.
 MAX_JOINT_MESSAGE_LENGTH = 16
 
+#: Most bytes a serialized joint message (sensor_msgs/JointState) may have. One with 16 joints,
+#: names of 64 characters and a frame id is under 2 KiB; a subscription taking serialized
+#: messages (``raw=True``) refuses a larger one by its size, before rclpy converts any element
+#: (10^5 names cost rclpy 18 ms to convert into Python strings, 1 ms to copy as bytes).
+MAX_JOINT_MESSAGE_BYTES = 64 * 1024
+
+
+def check_serialized_size(data, what='joint message', limit=MAX_JOINT_MESSAGE_BYTES):
+    """Return ``len(data)`` of a serialized message, or raise ValueError beyond ``limit``."""
+    n = len(data)
+    if n > limit:
+        raise ValueError(f'{what} of {n} bytes, more than the {limit} accepted: refused by its '
+                         'size')
+    return n
+
 
 def check_joint_arrays(limit=MAX_JOINT_MESSAGE_LENGTH, **arrays):
     """

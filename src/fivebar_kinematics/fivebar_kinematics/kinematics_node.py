@@ -21,14 +21,15 @@ Topics: subscribes ``/joint_states`` (``theta1``, ``theta2`` found by name, any 
 ``/fivebar/end_effector`` (PointStamped) and, when the joint state carries velocities,
 ``/fivebar/end_effector_velocity`` (TwistStamped, linear x/y = J·θ̇), both stamped with the
 joint state's stamp. Malformed joint states are dropped with a throttled warning of one bounded
-line; one with an array longer than ``MAX_JOINT_MESSAGE_LENGTH`` (16) is refused by its length
-before any element is converted (:mod:`fivebar_kinematics.joint_state`).
+line. The subscription takes serialized messages: one larger than ``MAX_JOINT_MESSAGE_BYTES``
+(64 KiB) is refused by its size before rclpy converts any element, one with an array longer
+than ``MAX_JOINT_MESSAGE_LENGTH`` (16) by that length (:mod:`fivebar_kinematics.joint_state`).
 """
 
 import sys
 
 from fivebar_kinematics.checks import one_line
-from fivebar_kinematics.joint_state import parse_joint_state
+from fivebar_kinematics.joint_state import check_serialized_size, parse_joint_state
 from fivebar_kinematics.kinematics import FiveBarKinematics
 from fivebar_kinematics.params import (GEOMETRY_NAMES, GEOMETRY_SPEC, geometry_from,
                                        KINEMATICS_NODE_SPEC)
@@ -41,6 +42,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
@@ -110,8 +112,9 @@ class KinematicsNode(Node):
         self._point_pub = self.create_publisher(PointStamped, 'fivebar/end_effector', 10)
         self._twist_pub = self.create_publisher(
             TwistStamped, 'fivebar/end_effector_velocity', 10)
+        # serialized: an oversized message is refused by its size before rclpy converts it
         self._joint_sub = self.create_subscription(
-            JointState, 'joint_states', self._on_joint_state, 10)
+            JointState, 'joint_states', self._on_joint_state, 10, raw=True)
         g = self.kinematics.geometry
         self.get_logger().info(
             f'kinematics ready: l0..l4 = {g.l0}, {g.l1}, {g.l2}, {g.l3}, {g.l4} m, '
@@ -164,8 +167,15 @@ class KinematicsNode(Node):
 
     # -------------------------------------------------------------- topics
     def _on_joint_state(self, msg):
-        """Publish the end-effector position (and velocity) for one joint state."""
+        """
+        Publish the end-effector position (and velocity) for one joint state.
+
+        ``msg``: the serialized message (the subscription is ``raw=True``) or a JointState.
+        """
         try:
+            if isinstance(msg, bytes):  # refused by its size before rclpy converts anything
+                check_serialized_size(msg, 'joint state')
+                msg = deserialize_message(msg, JointState)
             # refused by its length first (MAX_JOINT_MESSAGE_LENGTH), before any conversion
             theta, theta_dot = parse_joint_state(msg.name, msg.position, msg.velocity)
             position = end_effector_position(self.kinematics, theta)

@@ -440,14 +440,15 @@ def test_bad_joint_states_are_ignored_with_one_warning(node_proc, listener):
 
 
 def test_an_oversized_joint_state_is_refused_by_length_with_a_short_warning(node_proc, listener):
-    # 10^5 joints: refused by the length of its arrays before any conversion; the warning is
-    # one line under 300 characters (it used to carry the whole array); valid joint states
-    # sent alongside keep their end-effector answers
+    # 10^5 joints (2 MB): refused by its size before rclpy converts it (a raw subscription;
+    # parse_joint_state refuses arrays over 16 elements by their length); the warning is one
+    # line under 300 characters (it used to carry the whole array); valid joint states sent
+    # alongside keep their end-effector answers
     huge = 100_000
     oversized = listener.joint_state(3500, [f'j{i}' for i in range(huge)], [0.0] * huge)
 
     def warned():
-        return any(f'{huge} elements' in line for line in node_proc.log().splitlines())
+        return any('refused by its size' in line for line in node_proc.log().splitlines())
     # the warning is throttled (5 s): send until the node says it
     assert listener.publish_until(oversized, warned), node_proc.log()[-2000:]
     for k in range(5):
