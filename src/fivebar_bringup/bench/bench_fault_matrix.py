@@ -266,6 +266,10 @@ class Probe:
             return state['done']
         return None
 
+    def caught_up(self, t, timeout=10.0):
+        """Spin until a joint state stamped after ``t`` arrived (the probe lags under load)."""
+        return self.spin_until(lambda: bool(self.joints) and self.joints[-1][0] > t, timeout)
+
     def moving(self, start_point, distance, timeout=10.0):
         """Wait until the end effector is ``distance`` (m) from ``start_point``."""
         def away():
@@ -415,7 +419,14 @@ class Context:
         c = (f'; {self.args.coarse:g} mm: {sec(max(0.0, coarse["t"] - since))}'
              if coarse['t'] is not None else f'; {self.args.coarse:g} mm: not reached')
         if t is None:
-            return f'not within {TIMEOUT:g} s{c}' + (f' ({what})' if what else ''), None
+            last = self.probe.joints[-1] if self.probe.joints else None
+            where = ''
+            if last is not None:
+                x, y = self.probe.point(last)
+                where = (f'; last sample {1e3 * math.hypot(x - self.b[0], y - self.b[1]):.1f} mm '
+                         f'from B at θ = ({last[3]:.3f}, {last[4]:.3f}) rad, τ = ({last[1]:.4f}, '
+                         f'{last[2]:.4f}) N·m')
+            return (f'{what + ": " if what else ""}not within {TIMEOUT:g} s{c}{where}'), None
         text = sec(max(0.0, t - since))
         if self.t_inj is not None and abs(since - self.t_inj) > 1e-3:
             text += f' ({sec(t - self.t_inj)} from injection)'
@@ -605,7 +616,14 @@ def _device_case(ctx, watchdog):
             return safe, 'configure + activate refused', note
         if g.kind == 'haptic' or not p.spin_until(lambda: p.states and p.states[-1][0] > t0, 5):
             p.target(ctx.b)
-        text, _ = ctx.recover(t0, 'lifecycle configure + activate (same device)')
+        moved = monitor.status()
+        note += (f'; the mechanism at ({moved["q0"]:.3f}, {moved["q1"]:.3f}) rad when the new '
+                 f'loop took over (before the kill ({before["q0"]:.3f}, {before["q1"]:.3f}))')
+        text, t = ctx.recover(t0, 'lifecycle configure + activate (same device)')
+        if t is None:
+            note += ('; the new loop\'s counters start at initial_angle_deg wherever the '
+                     'mechanism is (incremental encoders): after it moved unattended the '
+                     'controller works from wrong angles: requires re-homing')
         return safe, text, note
     finally:
         dev_pid = monitor.pid
@@ -634,8 +652,9 @@ def case_estop(ctx):
     t_reset = wall()
     ok = p.trigger(p.reset) and ok
     text, _ = ctx.recover(t_reset, 'reset')
-    return ms(safe), text, (f'latched {ctx.args.estop_hold:g} s then /fivebar/reset; '
-                            f'services {"ok" if ok else "FAILED"}')
+    return ms(safe), text, (f'latched {t_reset - ctx.t_inj:.2f} s (the reset called after '
+                            f'{ctx.args.estop_hold:g} s and the probe\'s own lag) then '
+                            f'/fivebar/reset; services {"ok" if ok else "FAILED"}')
 
 
 def _flood(ctx, msg, what):
@@ -651,6 +670,7 @@ def _flood(ctx, msg, what):
         sent += 1
         p.spin(0.001)
     t_end = wall()
+    p.caught_up(t_end)
     rows = [r for r in p.joints[i0:] if ctx.t_inj <= r[0] <= t_end]
     zeros = sum(1 for r in rows if r[1] == 0.0 and r[2] == 0.0)
     finite = all(math.isfinite(r[1]) and math.isfinite(r[2]) for r in rows)
@@ -670,6 +690,8 @@ def _flood(ctx, msg, what):
     safe = ('output kept (no zero sample)' if first is None else
             f'each rejected command → 0: first in {ms(first - ctx.t_inj)}')
     share = 100.0 * zeros / len(rows) if rows else math.nan
+    if ctx.graph.kind == 'haptic':
+        what += ' (the loop runs the law: it reads no topic command)'
     return safe, text, (f'{sent} {what} ({ctx.args.flood:g} s): rejected '
                         f'{delta("commands_rejected")}, watchdog trips '
                         f'{delta("watchdog_trips")}; {len(rows)} samples, {share:.0f} % at 0, '
@@ -740,12 +762,18 @@ def case_hand_force(ctx):
     msg.wrench.force.x = 0.0
     p.force_pub.publish(msg)
     t_end = wall()
-    rows = p.joints[i0:]
+    p.caught_up(t_end)
+    rows = [r for r in p.joints[i0:] if ctx.t_inj <= r[0] <= t_end]
     finite = all(all(math.isfinite(v) for v in r) for r in rows)
+    speeds = [math.dist(p.point(r0), p.point(r1)) / (r1[0] - r0[0])
+              for r0, r1 in zip(rows, rows[1:]) if r1[0] > r0[0]]
     text, _ = ctx.recover(t_end, 'after the force')
-    return 'n/a (refused beyond plant.max_external_force)', text, (
-        f'{len(rows)} samples during the force, all finite {finite}; joint states flowing: '
-        f'{bool(p.joints) and p.joints[-1][0] > t_end}')
+    ignored = 'external force ignored' in ctx.graph.hw.log()
+    return (('refused (node log: "external force ignored"): n/a' if ignored else
+             'NOT refused (no "external force ignored" in the node log)'), text, (
+        f'{len(rows)} samples during the force, all finite {finite}, peak end-effector speed '
+        f'{max(speeds, default=math.nan):.3f} m/s; joint states flowing after: '
+        f'{bool(p.joints) and p.joints[-1][0] > t_end}'))
 
 
 def case_deactivate(ctx):
@@ -760,7 +788,8 @@ def case_deactivate(ctx):
     ok = p.transition(p.ctrl_lifecycle, Transition.TRANSITION_ACTIVATE) and ok
     p.target(ctx.b)  # a fresh PID has no target
     text, _ = ctx.recover(t_act, 'activate + target re-sent')
-    return ms(safe), text, f'inactive 0.5 s; transitions {"ok" if ok else "FAILED"}'
+    return ms(safe), text, (f'inactive {t_act - ctx.t_inj:.2f} s; transitions '
+                            f'{"ok" if ok else "FAILED"}')
 
 
 CASES = [

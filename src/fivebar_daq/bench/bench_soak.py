@@ -13,9 +13,10 @@ available) and of /diagnostics, and publishes the thesis step targets (``/fiveba
 Every ``--report`` s (default 60) and at the end it prints:
 
 * RSS (``VmRSS`` of /proc/<pid>/status) of the node process and of its loop child, sampled
-  every ``--rss-every`` s (default 10): now, the growth since the start of the measured run,
-  and a least-squares line through the samples (slope in kB per 10 min) — the node's figures
-  after ``--warmup`` s (allocations at start-up are not growth);
+  every ``--rss-every`` s (default 10): now, the growth since the start of the measured run
+  (in the table: within each stretch, and over the whole run), and a least-squares line
+  through the samples so far (slope in kB per 10 min) — all after ``--warmup`` s
+  (allocations at start-up are not growth);
 * the loop's counters over the interval, from /diagnostics (``daq_node._loop_diagnostics``):
   ``overruns``, ``late_cycles``, ``watchdog_trips``, ``heartbeat_expiries``, ``law_errors``,
   ``records_lost``, ``publish_errors``, and the achieved rate (Δ``cycles`` / Δstamp);
@@ -29,7 +30,7 @@ Also the date, run length, load average before/after. At the end a Markdown tabl
 per ``--table-every`` s (default 600) and one for the whole run. The run fails (exit 1) if the
 node or its loop child exits.
 
-Run (after ``make build``, in a sourced shell; about duration + 20 s)::
+Run (after ``make build``, in a sourced shell; about duration + warm-up + 20 s)::
 
     python src/fivebar_daq/bench/bench_soak.py [--duration 1800] [--switch 3] [--load quiet]
 """
@@ -172,7 +173,7 @@ def table(rows):
     header = ['stretch', 's', 'loop Hz', 'overruns', 'late', 'wd trips', 'hb expiries',
               'law errors', 'records lost', 'sub missing / largest gap ms',
               'jitter p99/max µs', 'CPU node/loop %', 'RSS node/loop MB',
-              'RSS growth node/loop kB', 'fit kB/10 min node/loop']
+              'RSS growth in the stretch node/loop kB', 'fit so far kB/10 min node/loop']
     out = []
     for label, fig, rss, growth, fits in rows:
         out.append([label, f(fig['seconds'], '.0f'), f(fig['rate'], '.2f'),
@@ -256,6 +257,7 @@ def run(args):
         whole = Interval(t_start, latest, cpu_now(pids), None)
         minute = Interval(t_start, latest, cpu_now(pids), None)
         stretch = Interval(t_start, latest, cpu_now(pids), None)
+        stretch_rss0 = dict(rss0)
         next_rss = t_start + args.rss_every
         next_report = t_start + args.report
         next_stretch = t_start + args.table_every
@@ -301,8 +303,10 @@ def run(args):
                     next_report += args.report
                 if now >= next_stretch:
                     rows.append((f'{stretch.t0 - t_start:.0f}–{now - t_start:.0f} s',
-                                 stretch.close(now, latest, cpu), rss, growth, fits))
+                                 stretch.close(now, latest, cpu), rss,
+                                 {k: rss[k] - stretch_rss0[k] for k in pids}, fits))
                     stretch = Interval(now, latest, cpu, stretch.last_stamp)
+                    stretch_rss0 = dict(rss)
                     next_stretch += args.table_every
         probe.recording = False
         t_stop = time.monotonic()
@@ -321,7 +325,8 @@ def run(args):
                        fits, growth), flush=True)
         if t_stop - stretch.t0 > 1.0:
             rows.append((f'{stretch.t0 - t_start:.0f}–{t_stop - t_start:.0f} s',
-                         stretch.close(t_stop, latest, cpu), rss, growth, fits))
+                         stretch.close(t_stop, latest, cpu), rss,
+                         {k: rss[k] - stretch_rss0[k] for k in pids}, fits))
         total = whole.close(t_stop, latest, cpu)
         rows.append(('whole run', total, rss, growth, fits))
     finally:
@@ -364,7 +369,8 @@ def main(argv=None):
     """Parse the options and run the soak."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--duration', type=float, default=1800.0, help='measured s')
-    parser.add_argument('--warmup', type=float, default=10.0, help='s before the measurement')
+    parser.add_argument('--warmup', type=float, default=30.0,
+                        help='s before the measurement (start-up allocations)')
     parser.add_argument('--switch', type=float, default=3.0,
                         help='s between target changes (thesis home <-> step target)')
     parser.add_argument('--report', type=float, default=60.0, help='s between report lines')
