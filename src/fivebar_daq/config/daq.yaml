@@ -31,3 +31,4 @@
     initial_angle_deg: 90.0  # what the encoder counters read at start (the device is placed there by hand) (read on configure) [deg] range [-360, 360]
     encoder_signs: [1, 1]  # counting direction per encoder: -1 reverses it about initial_angle_deg (read on configure) range [-1, 1]
     daq_timeout: 1.0  # timeout of every DAQmx read and write (a hung call holds the last output at most this long before the fault stop) (read on configure) [s] range [0.001, 2]
+    hardware_watchdog_timeout: 0.1  # the DAQ device's hardware watchdog: the device drops the enable line, and sets the motor outputs to 0 V where it supports that, when the loop has not petted it for this long (the loop process killed or hung; the loop pets it every cycle and faults once it expired); 0: off, with a warning (read on configure) [s] range [0, 10]

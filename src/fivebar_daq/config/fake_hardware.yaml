@@ -32,6 +32,11 @@
     sim_clock: realtime  # realtime: the plant advances by the elapsed wall time at each read, as the rig does when a cycle is late; lockstep: one period per read (deterministic, for studies) (read on configure) one of realtime, lockstep
     quantize: true  # report whole encoder counts (2π / (4 pulses_per_rev) rad), like the rig (read on configure)
     initial_angles: [1.5707963267948966, 1.5707963267948966]  # where the mechanism really is at configure (theta1, theta2); the counters read initial_angle_deg there (read on configure) [rad] range [-6.28319, 6.28319]
+    sim_device: inprocess  # where the simulated DAQ lives: inprocess (the plant in the loop process; it dies with it) or process (a device process of its own, fivebar_daq.sim_device, that holds the plant, the outputs, the enable line, the counters and the hardware watchdog, and outlives its client: a SIGKILLed loop then leaves the last voltage applied, as on the rig, unless hardware_watchdog_timeout > 0) (read on configure) one of inprocess, process
+    sim_device_name: ''  # process: shared-memory name of the device; empty: one device per node process (fivebar_simdev_<node pid>); a fixed name lets a restarted node reconnect to the same device (read on configure)
+    sim_device_timeout: 5.0  # process: the device exits when no client has been connected for this long (read on configure) [s] range [0.5, 3600]
+    sim_device_rate_hz: 1000.0  # process: the device advances the plant and checks its watchdog at this rate (a reading is at most one device period old) (read on configure) [Hz] range [50, 5000]
+    hardware_watchdog_timeout: 0.1  # sim_device process: the emulated device's hardware watchdog, as daq_node's: the device drops the enable line and sets both outputs to 0 V when the loop has not petted it for this long; 0: off (read on configure) [s] range [0, 10]
     plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) (read on configure) [kg] range [0.0001, 5]
     plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) (read on configure) [m] range [0, 1]
     plant.link_inertia: [1.4e-05, 9.6e-06, 9.6e-06, 1.4e-05]  # link inertia about the centre of mass (links 1..4) (read on configure) [kg·m²] range [0, 0.1]
@@ -45,10 +50,13 @@
     plant.gravity: 9.81  # magnitude of gravity (read on configure) [m/s²] range [0, 30]
     plant.stop_stiffness: 50.0  # joint-limit stop stiffness (read on configure) [N·m/rad] range [0, 10000]
     plant.stop_damping: 0.1  # joint-limit stop damping (read on configure) [N·m·s/rad] range [0, 100]
-    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this (read on configure) [m] range [0, 0.1]
-    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this (read on configure) [m] range [0, 0.1]
+    plant.stop_travel: 0.05  # how far a joint presses into its soft stop before the rigid end stop (read on configure) [rad] range [0.001, 0.5]
+    plant.stop_restitution: 0.0  # coefficient of restitution of the rigid end stops (joint limits + stop_travel, elbow distance at half the clearance and margin); 0: plastic, 1: elastic (read on configure) range [0, 1]
+    plant.elbow_clearance: 0.02  # elbow distance kept above |l2 - l3| + this (soft guard; rigid stop at half of it) (read on configure) [m] range [0.0001, 0.1]
+    plant.stretch_margin: 0.002  # elbow distance kept below l2 + l3 - this (soft guard; rigid stop at half of it) (read on configure) [m] range [0.0001, 0.1]
     plant.elbow_stop_stiffness: 3000.0  # elbow guard stiffness (read on configure) [N/m] range [0, 1e+06]
     plant.elbow_stop_damping: 8.0  # elbow guard damping (read on configure) [N·s/m] range [0, 1000]
-    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios (read on configure) range [0.0001, 0.99]
+    plant.min_distal_sine: 0.02  # floor of |sin(psi3 - psi2)| in the velocity ratios (last resort of inspection calls: the rigid elbow stops keep the plant above it) (read on configure) range [0.0001, 0.99]
     plant.substep_hz: 4000.0  # fixed physics rate (read on configure) [Hz] range [2000, 100000]
+    plant.max_external_force: 50.0  # largest force of the simulated hand on the end effector (magnitude; the plant saturates at it, fake_hardware_node refuses a message beyond it) (read on configure) [N] range [0, 10000]
     plant.torque_noise: 0.0  # std of a Gaussian disturbance torque per joint and substep (read on configure) [N·m] range [0, 1]

@@ -12,7 +12,21 @@ one home of that formula; gain and clamp validated by the shared rig spec), the 
 NaN/inf commands (which zeroes the outputs), the state checks, the locking, and the safe-stop
 sequence (0 V on both outputs, then enable low, every step attempted even if an earlier one
 failed). A backend only implements the raw I/O hooks (`_open_io`, `_start_io`,
-`_read_positions`, `_write_volts`, `_write_enable`, `_close_io`).
+`_read_positions`, `_write_volts`, `_write_enable`, `_close_io`), and, if the device has a
+hardware watchdog, `_pet_watchdog` and `_prepare_safe_stop`.
+
+Hardware watchdog (``hardware_watchdog_timeout``, issue #12): an analog output holds its last
+value when the process that wrote it dies, so a SIGKILLed or hung loop process would leave the
+motors driven with the last torque and the enable line high. `NidaqmxHardware` therefore arms
+the DAQ's hardware watchdog (``nidaqmx.system.WatchdogTask`` on the AO device, started before
+the other tasks): when it is not reset for the timeout, the device itself drops the enable line
+and, where the device supports AO expiration states (checked on configure), sets both motor
+outputs to 0 V. The loop pets it every cycle (`pet_watchdog`; from the start until the loop's
+first pet, at most WATCHDOG_START_GRACE, a helper thread does); a pet that finds it expired
+raises HardwareError, so the loop faults and stops safely (the safe stop first clears the
+expiration so that its 0 V and enable-low writes are accepted). `watchdog_status` is the
+one-line description for logs and /diagnostics (what is armed, or the warning when it is off
+or the device cannot zero the AO channels).
 
 Motor order is joint order: index 0 is motor 1 (``theta1``), index 1 is motor 2 (``theta2``).
 Angles in radians, torques in N·m at the motor shaft, voltages in volts. `DaqConfig` takes its
@@ -24,6 +38,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from typing import Any, Mapping, Optional, Sequence, Tuple
 
 from fivebar_kinematics import rig
@@ -38,6 +53,14 @@ _LOG = logging.getLogger(__name__)
 #: The node to run instead when the NI-DAQmx driver or the DAQ devices are missing.
 FAKE_HARDWARE_HINT = ('run `ros2 run fivebar_daq fake_hardware_node` instead to use the '
                       'simulated rig')
+
+#: From `HardwareInterface.start` until the first `pet_watchdog` (the loop's first cycle), at
+#: most this long (s), a helper thread pets the hardware watchdog: the loop's own start-up
+#: after the start (garbage collection, the first deadline), slow on a loaded machine without
+#: SCHED_FIFO, must not trip it.
+WATCHDOG_START_GRACE = 2.0
+#: Stack of that thread (bytes).
+GRACE_STACK_BYTES = 1 << 20
 
 
 class HardwareError(RuntimeError):
@@ -94,6 +117,8 @@ class HardwareInterface(abc.ABC):
     """
 
     joint_names = rig.JOINT_NAMES
+    #: the start-up grace of the hardware watchdog (s, 0: none): see WATCHDOG_START_GRACE
+    watchdog_start_grace = WATCHDOG_START_GRACE
 
     def __init__(self, volts_per_nm: float = rig.VOLTS_PER_NM,
                  voltage_limit: float = rig.VOLTAGE_LIMIT):
@@ -105,6 +130,8 @@ class HardwareInterface(abc.ABC):
         self._started = False
         self._enabled = False
         self._last_voltages = np.zeros(2)
+        self._explicit_pets = False
+        self._grace_stop = None
 
     # ------------------------------------------------------------------ inspection
     @property
@@ -147,6 +174,12 @@ class HardwareInterface(abc.ABC):
         """Copy of the applied torques (2,) N·m corresponding to `last_voltages`."""
         return rig.volts_to_torque(self._last_voltages, self._volts_per_nm)
 
+    @property
+    def watchdog_status(self) -> str:
+        """One line on the hardware watchdog (what it does on expiry, or why there is none)."""
+        return ('none: this backend has no hardware watchdog (a killed loop process takes the '
+                'outputs with it)')
+
     # ------------------------------------------------------------------ public API
     def configure(self) -> None:
         """Create and configure the I/O; raise HardwareError on failure (nothing left open)."""
@@ -158,13 +191,17 @@ class HardwareInterface(abc.ABC):
             self._started = False
             self._enabled = False
             self._last_voltages = np.zeros(2)
+            self._explicit_pets = False
 
     def start(self) -> None:
         """
         Start the I/O (once), write 0 V to both outputs and drive enable to its current state.
 
         Calling it again after `safe_stop` only rewrites 0 V and the enable state: the encoder
-        counters keep counting, they are not reset to the initial angle.
+        counters keep counting, they are not reset to the initial angle. The hardware watchdog
+        (if any) is armed by the first start and petted at the end of every start; until the
+        first `pet_watchdog` (at most `watchdog_start_grace` s) a helper thread pets it, so the
+        loop's own start-up cannot trip it.
         """
         with self._lock:
             self._require('start', started=False)
@@ -173,6 +210,9 @@ class HardwareInterface(abc.ABC):
                 self._started = True
             self._apply_volts(np.zeros(2))
             self._apply_enable(self._enabled)
+            self._pet_watchdog()
+            if not self._explicit_pets and self._grace_stop is None:
+                self._start_grace()
 
     def read_positions(self) -> np.ndarray:
         """Return the motor angles (2,) in rad; raise HardwareError if not started or failing."""
@@ -198,7 +238,26 @@ class HardwareInterface(abc.ABC):
                 raise
             self._require('write_torques', started=True)
             self._apply_volts(volts)
+            if not self._explicit_pets:
+                self._pet_watchdog()
             return rig.volts_to_torque(volts, self._volts_per_nm)
+
+    def pet_watchdog(self) -> None:
+        """
+        Reset the hardware watchdog timer; the loop calls it once every cycle.
+
+        Raises HardwareError when the watchdog has expired (the device forced its expiration
+        states: enable low, 0 V where supported): the loop then faults and stops safely. A
+        no-op for a backend without one. Until the first call after `configure`, every
+        `write_torques` pets instead, so a client that never calls it (the in-thread I/O
+        loop, which writes once a cycle) keeps the watchdog from expiring while it cycles.
+        """
+        with self._lock:
+            self._require('pet_watchdog', started=True)
+            if not self._explicit_pets:
+                self._explicit_pets = True
+                self._end_grace()
+            self._pet_watchdog()
 
     def set_enable(self, on: bool) -> None:
         """Drive the amplifier enable line; raise HardwareError if not configured or on failure."""
@@ -216,6 +275,10 @@ class HardwareInterface(abc.ABC):
         with self._lock:
             if not self._configured:
                 return True
+            try:
+                self._prepare_safe_stop()
+            except Exception as exc:  # noqa: B902 - safe stop must never raise
+                _LOG.error('safe stop: %s', exc)
             ok = self._zero_outputs_best_effort()
             try:
                 self._apply_enable(False)
@@ -233,6 +296,7 @@ class HardwareInterface(abc.ABC):
         with self._lock:
             if not self._configured:
                 return True
+            self._end_grace()
             ok = self.safe_stop()
             try:
                 ok = self._close_io() is not False and ok
@@ -259,6 +323,37 @@ class HardwareInterface(abc.ABC):
         return False
 
     # ------------------------------------------------------------------ helpers
+    def _start_grace(self) -> None:
+        """Pet from a helper thread until the first `pet_watchdog` (WATCHDOG_START_GRACE)."""
+        period = self._watchdog_pet_period()
+        if period is None or self.watchdog_start_grace <= 0.0:
+            return
+        stop = threading.Event()
+        self._grace_stop = stop
+        deadline = time.monotonic() + self.watchdog_start_grace
+
+        def run():
+            while not stop.wait(period) and time.monotonic() < deadline:
+                with self._lock:
+                    if stop.is_set() or not self._started:
+                        return
+                    try:
+                        self._pet_watchdog()
+                    except Exception:  # noqa: B902 - the client's own pet reports it
+                        return
+        # a small stack: with the loop's memory locked (mlockall) every page of a new thread's
+        # stack is populated at its creation (8 MiB by default: tens of ms on a loaded machine)
+        previous = threading.stack_size(GRACE_STACK_BYTES)
+        try:
+            threading.Thread(target=run, name='fivebar_watchdog_grace', daemon=True).start()
+        finally:
+            threading.stack_size(previous)
+
+    def _end_grace(self) -> None:
+        stop, self._grace_stop = self._grace_stop, None
+        if stop is not None:
+            stop.set()
+
     def _require(self, operation: str, started: bool) -> None:
         if not self._configured:
             raise HardwareError(f'{operation}: hardware is not configured')
@@ -303,6 +398,16 @@ class HardwareInterface(abc.ABC):
     def _write_enable(self, on: bool) -> None:
         """Drive the enable line; raise HardwareError."""
 
+    def _pet_watchdog(self) -> None:
+        """Reset the hardware watchdog; raise HardwareError once it expired (default: none)."""
+
+    def _watchdog_pet_period(self) -> Optional[float]:
+        """Return how often the start-up grace thread pets (s); None: no watchdog armed."""
+        return None
+
+    def _prepare_safe_stop(self) -> None:
+        """Make the outputs writable for the safe stop (e.g. clear an expired watchdog)."""
+
     @abc.abstractmethod
     def _close_io(self) -> Optional[bool]:
         """
@@ -322,6 +427,7 @@ DAQ_CONFIG_PARAMETERS = {
     'encoder_terminals': 'encoder_terminals', 'pulses_per_rev': 'pulses_per_rev',
     'initial_angle_deg': 'initial_angle_deg', 'volts_per_nm': 'volts_per_nm',
     'voltage_limit': 'voltage_limit', 'encoder_signs': 'encoder_signs', 'timeout': 'daq_timeout',
+    'hardware_watchdog_timeout': 'hardware_watchdog_timeout',
 }
 _DAQ_SPEC = DAQ_NODE_SPEC + HARDWARE_SPEC.select(('volts_per_nm', 'voltage_limit'))
 _DAQ_FIELDS = {field: _DAQ_SPEC[name] for field, name in DAQ_CONFIG_PARAMETERS.items()}
@@ -351,6 +457,7 @@ class DaqConfig:
     voltage_limit: float = _D['voltage_limit']
     encoder_signs: Tuple[int, int] = _D['encoder_signs']
     timeout: float = _D['timeout']  # s, for every read and write call
+    hardware_watchdog_timeout: float = _D['hardware_watchdog_timeout']  # s, 0: off
 
     def __post_init__(self):
         """Validate and normalise every field from the spec; ValueError naming the bad field."""
@@ -434,8 +541,12 @@ class NidaqmxHardware(HardwareInterface):
     """
     The thesis rig through NI-DAQmx: two angular-encoder tasks, one AO task, one DO task.
 
+    Plus, unless ``hardware_watchdog_timeout`` is 0, the AO device's hardware watchdog task
+    (``nidaqmx.system.WatchdogTask``): expiration states enable line low (required: configure
+    fails with the reason if the device refuses it) and both AO channels 0 V (where the device
+    supports AO expiration states; otherwise a warning in the log and in `watchdog_status`).
     ``nidaqmx_module`` is the ``nidaqmx`` package (imported on `configure` when None); tests
-    pass a stand-in whose ``Task`` is an autospec of the real one.
+    pass a stand-in whose ``Task`` and ``system.WatchdogTask`` are autospecs of the real ones.
     """
 
     def __init__(self, config: Optional[DaqConfig] = None, nidaqmx_module=None):
@@ -448,6 +559,20 @@ class NidaqmxHardware(HardwareInterface):
         self._encoder_tasks = []
         self._ao_task = None
         self._do_task = None
+        self._watchdog = None
+        self._watchdog_ao = False
+        self._watchdog_expired = False
+        self._watchdog_note = 'not configured'
+
+    @property
+    def watchdog_status(self) -> str:
+        """One line on the hardware watchdog: what it forces on expiry, or the warning."""
+        return self._watchdog_note
+
+    @property
+    def watchdog_protects_ao(self) -> bool:
+        """Whether the armed watchdog also sets the AO channels to 0 V on expiry."""
+        return self._watchdog is not None and self._watchdog_ao
 
     # ------------------------------------------------------------------ helpers
     def _module(self):
@@ -456,6 +581,7 @@ class NidaqmxHardware(HardwareInterface):
                 import nidaqmx
                 import nidaqmx.constants  # noqa: F401
                 import nidaqmx.errors  # noqa: F401
+                import nidaqmx.system  # noqa: F401
             except ImportError as exc:
                 raise HardwareError(f'the nidaqmx Python package is not installed ({exc}); '
                                     f'{FAKE_HARDWARE_HINT}') from exc
@@ -505,13 +631,104 @@ class NidaqmxHardware(HardwareInterface):
         except BaseException:
             self._close_tasks()
             raise
+        try:
+            self._open_watchdog()
+        except BaseException:
+            self._close_tasks()
+            raise
+
+    def _open_watchdog(self) -> None:
+        """Create the watchdog task and its expiration states (not started); HardwareError."""
+        nidaqmx = self._module()
+        cfg = self.config
+        timeout = cfg.hardware_watchdog_timeout
+        self._watchdog_expired = False
+        self._watchdog_ao = False
+        device, line = cfg.ao_device, cfg.enable_physical_line
+        outputs = ' and '.join(cfg.ao_physical_channels)
+        if timeout == 0.0:
+            self._watchdog_note = (
+                'OFF (hardware_watchdog_timeout 0): a killed or hung loop process leaves the '
+                f'last voltage on {outputs} and the enable line {line} high')
+            _LOG.warning('hardware watchdog %s', self._watchdog_note)
+            return
+        system, constants = nidaqmx.system, nidaqmx.constants
+        hint = ('set hardware_watchdog_timeout: 0 to run without it (a killed or hung loop '
+                'process then leaves the last voltage and the enable line high)')
+        try:
+            self._watchdog = system.WatchdogTask(device_name=device, timeout=timeout)
+        except nidaqmx.errors.Error as exc:
+            raise HardwareError(f'the hardware watchdog of {device} could not be created '
+                                f'({one_line(exc)}); {hint}') from exc
+        try:
+            self._watchdog.cfg_watchdog_do_expir_states([system.DOExpirationState(
+                physical_channel=line, expiration_state=constants.Level.LOW)])
+        except nidaqmx.errors.Error as exc:
+            raise HardwareError(f'the hardware watchdog of {device} cannot drive the enable '
+                                f'line {line} low on expiry ({one_line(exc)}); {hint}') from exc
+        try:
+            self._watchdog.cfg_watchdog_ao_expir_states([
+                system.AOExpirationState(physical_channel=channel, expiration_state=0.0,
+                                         output_type=constants.WatchdogAOExpirState.VOLTAGE)
+                for channel in cfg.ao_physical_channels])
+            self._watchdog_ao = True
+            self._watchdog_note = (f'armed on {device}: {timeout:g} s without a pet -> enable '
+                                   f'line {line} low and {outputs} 0 V')
+        except nidaqmx.errors.Error as exc:
+            self._watchdog_note = (
+                f'armed on {device} for the enable line only: {timeout:g} s without a pet -> '
+                f'{line} low (the amplifiers off), but {device} has no AO expiration states '
+                f'({one_line(exc)}), so {outputs} keep their last voltage')
+            _LOG.warning('hardware watchdog %s', self._watchdog_note)
 
     def _start_io(self) -> None:
         try:
+            if self._watchdog is not None:  # first: a device refuses it once others reserved
+                self._watchdog.start()
             for task in self._all_tasks():
                 task.start()
         except self._errors() as exc:
             raise HardwareError(f'starting the DAQ tasks failed: {one_line(exc)}') from exc
+
+    def _expired_message(self) -> str:
+        cfg = self.config
+        zeroed = ' and 0 V on the motor outputs' if self._watchdog_ao else ''
+        return (f'the hardware watchdog of {cfg.ao_device} expired: the loop did not pet it '
+                f'for {cfg.hardware_watchdog_timeout:g} s (stopped, hung or too slow); the '
+                f'device forced enable low{zeroed}')
+
+    def _watchdog_pet_period(self) -> Optional[float]:
+        if self._watchdog is None:
+            return None
+        return self.config.hardware_watchdog_timeout / 4.0
+
+    def _pet_watchdog(self) -> None:
+        watchdog = self._watchdog
+        if watchdog is None or not self._started:
+            return
+        try:
+            if watchdog.expired:
+                self._watchdog_expired = True
+            else:
+                watchdog.reset_timer()
+        except self._errors() as exc:
+            raise HardwareError(f'petting the hardware watchdog failed: {one_line(exc)}') from exc
+        if self._watchdog_expired:
+            raise HardwareError(self._expired_message())
+
+    def _prepare_safe_stop(self) -> None:
+        watchdog = self._watchdog
+        if watchdog is None or not self._started:
+            return
+        try:
+            expired = self._watchdog_expired or watchdog.expired
+            if expired:
+                watchdog.clear_expiration()  # the outputs stay safe until written (0 V, low)
+                self._watchdog_expired = False
+                _LOG.warning('cleared the expired hardware watchdog to write 0 V, enable low')
+        except self._errors() as exc:
+            raise HardwareError('could not clear the expired hardware watchdog: '
+                                f'{one_line(exc)}') from exc
 
     def _read_positions(self) -> np.ndarray:
         cfg = self.config
@@ -539,9 +756,10 @@ class NidaqmxHardware(HardwareInterface):
         return self._close_tasks()
 
     def _close_tasks(self) -> bool:
-        """Close every task (AO, DO, encoders), each attempted; return True if all closed."""
+        """Close every task (watchdog, AO, DO, encoders), each attempted; True if all closed."""
         ok = True
-        for task in self._all_tasks():
+        watchdog, self._watchdog = self._watchdog, None
+        for task in [t for t in (watchdog,) if t is not None] + self._all_tasks():
             try:
                 task.close()
             except Exception as exc:  # noqa: B902 - attempt every task

@@ -124,6 +124,34 @@ LOOP_SPEC = Spec((
                              'CAP_SYS_NICE / rtprio); 0: normal scheduling', min=0, max=99)),
 )) + RT_LOOP_SPEC
 
+
+def _watchdog_timeout(value: float) -> None:
+    if 0.0 < value < 0.001:
+        raise ValueError(f'must be 0 (off) or at least 0.001 s, got {value:g}')
+
+
+def _check_watchdog_rate(values: Mapping[str, Any]) -> None:
+    """Refuse a hardware watchdog shorter than two loop periods (it would expire at once)."""
+    timeout = values.get('hardware_watchdog_timeout')
+    rate = values.get('rate_hz')
+    if timeout is None or rate is None or timeout == 0.0:
+        return
+    if timeout < 2.0 / rate:
+        raise ValueError(f'hardware_watchdog_timeout {timeout:g} s must be 0 (off) or at least '
+                         f'two loop periods ({2.0 / rate:g} s at rate_hz {rate:g})')
+
+
+#: The DAQ's hardware watchdog (NI-DAQmx WatchdogTask; emulated by the simulated device).
+HARDWARE_WATCHDOG = _read_on_configure(Param(
+    'hardware_watchdog_timeout', 0.1, "the DAQ device's hardware watchdog: the device drops "
+    'the enable line, and sets the motor outputs to 0 V where it supports that, when the loop '
+    'has not petted it for this long (the loop process killed or hung; the loop pets it every '
+    'cycle and faults once it expired); 0: off, with a warning', unit='s', min=0.0, max=10.0,
+    validator=_watchdog_timeout))
+
+#: The cross check of the watchdog against the loop rate (both nodes).
+WATCHDOG_CHECKS = Spec((), (_check_watchdog_rate,))
+
 _PULSES_PER_REV = Param('pulses_per_rev', rig.PULSES_PER_REV, 'encoder pulses per revolution '
                         '(X4 decoding: 4 counts per pulse)', min=1, max=10_000_000)
 _INITIAL_ANGLE_DEG = Param('initial_angle_deg', rig.INITIAL_ANGLE_DEG, 'what the encoder '
@@ -155,10 +183,26 @@ DAQ_NODE_SPEC = LOOP_SPEC + _on_configure(Spec((
     Param('daq_timeout', 1.0, 'timeout of every DAQmx read and write (a hung call holds the '
           'last output at most this long before the fault stop)', unit='s', min=0.001,
           max=2.0),
-)))
+))) + Spec((HARDWARE_WATCHDOG,)) + WATCHDOG_CHECKS
+
+#: Where the simulated DAQ lives (sim_device).
+SIM_DEVICES = ('inprocess', 'process')
+
+
+def _device_name(value: str) -> None:
+    if value and (len(value) > 200 or not all(c.isalnum() or c in '_.-' for c in value)):
+        raise ValueError('expected empty or a name of letters, digits, _ . - (at most 200 '
+                         f'characters), got {value!r}')
+
+
+def _check_sim_clock(values: Mapping[str, Any]) -> None:
+    if values.get('sim_device') == 'process' and values.get('sim_clock') == 'lockstep':
+        raise ValueError('sim_device process runs the plant on its own real-time clock: '
+                         'sim_clock must be realtime')
+
 
 #: fake_hardware_node: the simulated device (SimulatedHardwareConfig's node-facing fields).
-SIM_DEVICE_SPEC = _on_configure(Spec((
+SIM_DEVICE_SPEC = Spec(_on_configure(Spec((
     Param('seed', 0, 'seeds the encoder noise and the plant torque noise: same seed, same run',
           min=0, max=1_000_000_000),
     Param('noise', 0.0, 'standard deviation of Gaussian noise on each encoder reading',
@@ -173,7 +217,25 @@ SIM_DEVICE_SPEC = _on_configure(Spec((
     Param('initial_angles', rig.HOME_ANGLES, 'where the mechanism really is at configure '
           '(theta1, theta2); the counters read initial_angle_deg there', unit='rad',
           min=-2.0 * math.pi, max=2.0 * math.pi, length=2),
-)))
+    Param('sim_device', 'inprocess', 'where the simulated DAQ lives: inprocess (the plant in '
+          'the loop process; it dies with it) or process (a device process of its own, '
+          'fivebar_daq.sim_device, that holds the plant, the outputs, the enable line, the '
+          'counters and the hardware watchdog, and outlives its client: a SIGKILLed loop then '
+          'leaves the last voltage applied, as on the rig, unless hardware_watchdog_timeout '
+          '> 0)', choices=SIM_DEVICES),
+    Param('sim_device_name', '', 'process: shared-memory name of the device; empty: one '
+          'device per node process (fivebar_simdev_<node pid>); a fixed name lets a restarted '
+          'node reconnect to the same device', validator=_device_name),
+    Param('sim_device_timeout', 5.0, 'process: the device exits when no client has been '
+          'connected for this long', unit='s', min=0.5, max=3600.0),
+    Param('sim_device_rate_hz', 1000.0, 'process: the device advances the plant and checks '
+          'its watchdog at this rate (a reading is at most one device period old)', unit='Hz',
+          min=50.0, max=MAX_RATE_HZ),
+    replace(HARDWARE_WATCHDOG, description=(
+        "sim_device process: the emulated device's hardware watchdog, as daq_node's: the "
+        'device drops the enable line and sets both outputs to 0 V when the loop has not '
+        'petted it for this long; 0: off')),
+))).params, (_check_sim_clock,))
 
 #: SimulatedHardwareConfig's fields that no node declares (studies and tests set them).
 SIM_CONFIG_SPEC = Spec((
@@ -187,7 +249,7 @@ SIM_CONFIG_SPEC = Spec((
 
 #: fake_hardware_node: the loop, the encoder model, the simulated device and the plant.
 FAKE_HARDWARE_SPEC = (LOOP_SPEC + ENCODER_SPEC + SIM_DEVICE_SPEC
-                      + _on_configure(PLANT_SPEC.prefixed('plant')))
+                      + _on_configure(PLANT_SPEC.prefixed('plant')) + WATCHDOG_CHECKS)
 
 _HEADER_TAIL = """\
 The shared rig values (geometry, volts_per_nm, voltage_limit, torque_limit) are not here: they

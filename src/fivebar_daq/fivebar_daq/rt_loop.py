@@ -39,8 +39,11 @@ reason goes to the counters, the state to 'fault'). The last record it pushes (f
 ``final``) shows the torques applied after the safe stop. A heartbeat expiry zeroes and drops
 enable at once; when the heartbeat returns, enable goes high again and the output stays 0 until
 a command newer than the recovery (a law resumes). After an e-stop reset or a drive-on likewise.
-A SIGKILLed loop cannot stop anything: on the rig the DAQ then holds its last voltage (the
-hardware watchdog is the next issue's).
+A SIGKILLed loop cannot stop anything itself: on the rig the DAQ would hold its last voltage,
+which is what the DAQ's hardware watchdog is for: the backend's ``pet_watchdog`` is called
+every cycle right before the write, and once the watchdog expired (the loop was stopped or hung
+longer than ``hardware_watchdog_timeout``; the device already forced enable low and 0 V) it
+raises and the loop faults (:mod:`fivebar_daq.hardware`).
 
 In-loop control law (``law``, ``law_kwargs``): ``factory(**law_kwargs)`` in the child returns an
 object with ``compute(t, q0, q1, v0, v1) -> (tau0, tau1) or None`` (plain floats; a callable
@@ -342,6 +345,8 @@ class LoopCore:
                                     f'got {report!r}')
                 self._report = report
         self._set_force = getattr(hardware, 'set_external_force', None)
+        #: the backend's hardware watchdog, petted every cycle (HardwareError once expired)
+        self._pet = getattr(hardware, 'pet_watchdog', None)
         self._force = (0.0, 0.0)
         self._notify = None
         self._clock = clock
@@ -670,6 +675,9 @@ class LoopCore:
             flags |= _F_COMMANDED
         else:
             o0 = o1 = 0.0
+        pet = self._pet
+        if pet is not None:
+            pet()  # the DAQ's hardware watchdog; raises once it expired: the loop faults
         applied = self.hw.write_torques((o0, o1))
         if want != self._enabled:
             self.hw.set_enable(want)  # dropping: 0 V was just written; raising: output is 0

@@ -25,11 +25,19 @@ mechanism, which keeps moving while a late I/O cycle is waited for. Overruns and
 loop then look to the controller exactly as on the rig, with the joint-state stamps (wall
 clock) and the simulated motion in step; ``period`` is None, so the I/O loop differentiates
 positions with its own measured dt.
+
+Where the device lives, ``device`` (parameter ``sim_device``): ``'inprocess'`` (the default) is
+this class, the plant inside the process that drives it, so it dies with it. ``'process'``:
+``SimulatedHardware(config)`` returns a :class:`fivebar_daq.sim_device.SimDeviceHardware`
+instead (the loop and the node keep naming one factory), the client of a device process of its
+own that holds the plant, the held outputs, the enable line and the hardware watchdog
+(``hardware_watchdog_timeout``), and outlives its client like the real DAQ.
 """
 
 from collections import deque
 from dataclasses import dataclass, field, fields
 import math
+import os
 import random
 import time
 from typing import Any, Mapping, Optional, Tuple
@@ -43,6 +51,9 @@ import numpy as np
 
 from .hardware import HardwareError, HardwareInterface
 from .params import ENCODER_SPEC, LOOP_SPEC, SIM_CONFIG_SPEC, SIM_DEVICE_SPEC, validate_fields
+
+#: The node process's default device name (sim_device_name empty): one device per node.
+DEFAULT_DEVICE_PREFIX = 'fivebar_simdev_'
 
 
 #: Accepted values of SimulatedHardwareConfig.clock.
@@ -64,6 +75,11 @@ _FIELDS = {
     'reset_on_configure': SIM_CONFIG_SPEC['reset_on_configure'],
     'clock': SIM_DEVICE_SPEC['sim_clock'],
     'max_step': SIM_CONFIG_SPEC['max_step'],
+    'device': SIM_DEVICE_SPEC['sim_device'],
+    'device_name': SIM_DEVICE_SPEC['sim_device_name'],
+    'device_timeout': SIM_DEVICE_SPEC['sim_device_timeout'],
+    'device_rate_hz': SIM_DEVICE_SPEC['sim_device_rate_hz'],
+    'hardware_watchdog_timeout': SIM_DEVICE_SPEC['hardware_watchdog_timeout'],
 }
 _D = {name: param.default for name, param in _FIELDS.items()}
 
@@ -90,6 +106,11 @@ class SimulatedHardwareConfig:
     plant: `PlantParams`; geometry: `FiveBarGeometry` (joint limits are the hard stops).
     clock: 'lockstep' (advance one period per read) or 'realtime' (advance by the elapsed
     monotonic time, at most ``max_step`` s per read); see the module docstring.
+    device: 'inprocess' (this class) or 'process' (a device process of its own,
+    :mod:`fivebar_daq.sim_device`; needs clock 'realtime'); device_name: its shared-memory
+    name ('' : one per process that builds the backend); device_timeout (s): the device exits
+    when no client has been connected for this long; device_rate_hz: its step rate;
+    hardware_watchdog_timeout (s, 0 off): the device's emulated hardware watchdog.
     """
 
     rate_hz: float = _D['rate_hz']
@@ -105,6 +126,11 @@ class SimulatedHardwareConfig:
     reset_on_configure: bool = _D['reset_on_configure']
     clock: str = 'lockstep'
     max_step: float = _D['max_step']
+    device: str = _D['device']
+    device_name: str = _D['device_name']
+    device_timeout: float = _D['device_timeout']
+    device_rate_hz: float = _D['device_rate_hz']
+    hardware_watchdog_timeout: float = _D['hardware_watchdog_timeout']
     plant: PlantParams = field(default_factory=PlantParams)
     geometry: FiveBarGeometry = field(default_factory=FiveBarGeometry)
 
@@ -120,6 +146,9 @@ class SimulatedHardwareConfig:
         if not isinstance(self.geometry, FiveBarGeometry):
             raise ValueError('SimulatedHardwareConfig.geometry: expected FiveBarGeometry, got '
                              f'{type(self.geometry).__name__}')
+        if self.device == 'process' and self.clock != 'realtime':
+            raise ValueError("SimulatedHardwareConfig.clock must be 'realtime' with device "
+                             "'process' (the device runs the plant on its own clock)")
 
     @property
     def period(self) -> float:
@@ -160,6 +189,8 @@ class SimulatedHardwareConfig:
 
         ``plant.*`` become the `PlantParams`, the rig's geometry the mechanism's, and the
         encoders count 4 × ``pulses_per_rev`` per revolution (X4), from ``initial_angle_deg``.
+        An empty ``sim_device_name`` becomes ``fivebar_simdev_<pid>`` of the calling process
+        (the node), so every loop process of one node reconnects to the same device.
         """
         plant = PlantParams.from_dict({name[len('plant.'):]: value
                                        for name, value in values.items()
@@ -171,11 +202,44 @@ class SimulatedHardwareConfig:
                    counts_per_rev=4 * values['pulses_per_rev'], quantize=values['quantize'],
                    volts_per_nm=values['volts_per_nm'], voltage_limit=values['voltage_limit'],
                    clock=values['sim_clock'], plant=plant,
-                   geometry=geometry_from(values))
+                   geometry=geometry_from(values), device=values['sim_device'],
+                   device_name=(values['sim_device_name']
+                                or f'{DEFAULT_DEVICE_PREFIX}{os.getpid()}'),
+                   device_timeout=values['sim_device_timeout'],
+                   device_rate_hz=values['sim_device_rate_hz'],
+                   hardware_watchdog_timeout=values['hardware_watchdog_timeout'])
+
+
+def _merged_config(config, overrides) -> 'SimulatedHardwareConfig':
+    """Return ``config`` (default: the thesis rig) with ``overrides`` applied."""
+    if config is None:
+        return SimulatedHardwareConfig(**overrides)
+    if overrides:
+        if not isinstance(config, SimulatedHardwareConfig):
+            raise TypeError(f'config must be a SimulatedHardwareConfig, got '
+                            f'{type(config).__name__}')
+        values = {f.name: getattr(config, f.name) for f in fields(config)}
+        values.update(overrides)
+        return SimulatedHardwareConfig(**values)
+    return config
 
 
 class SimulatedHardware(HardwareInterface):
-    """The thesis rig in simulation, behind the same interface as `NidaqmxHardware`."""
+    """
+    The thesis rig in simulation, behind the same interface as `NidaqmxHardware`.
+
+    With ``device='process'`` the constructor returns a
+    :class:`fivebar_daq.sim_device.SimDeviceHardware` for the same config instead.
+    """
+
+    def __new__(cls, config: Optional[SimulatedHardwareConfig] = None, **overrides):
+        """Return a SimDeviceHardware for ``device='process'``, else a new instance."""
+        if cls is SimulatedHardware:
+            merged = _merged_config(config, overrides)
+            if isinstance(merged, SimulatedHardwareConfig) and merged.device == 'process':
+                from .sim_device import SimDeviceHardware
+                return SimDeviceHardware(merged)
+        return super().__new__(cls)
 
     def __init__(self, config: Optional[SimulatedHardwareConfig] = None, **overrides):
         """
@@ -184,12 +248,7 @@ class SimulatedHardware(HardwareInterface):
         E.g. ``SimulatedHardware(io_delay=1, position_noise=1e-4, seed=3)``. Nothing runs
         before `configure`.
         """
-        if config is None:
-            config = SimulatedHardwareConfig(**overrides)
-        elif overrides:
-            values = {f.name: getattr(config, f.name) for f in fields(config)}
-            values.update(overrides)
-            config = SimulatedHardwareConfig(**values)
+        config = _merged_config(config, overrides)
         if not isinstance(config, SimulatedHardwareConfig):
             raise TypeError(f'config must be a SimulatedHardwareConfig, got '
                             f'{type(config).__name__}')

@@ -1,20 +1,30 @@
 """
 NidaqmxHardware against autospecs of the real installed nidaqmx package.
 
-Every task, channel collection and channel is a ``create_autospec(..., spec_set=True)`` of the
-real nidaqmx class, so a misspelt method, attribute or keyword argument fails the test (shown in
+Every task, channel collection and channel, and the hardware watchdog task
+(``nidaqmx.system.WatchdogTask``), is a ``create_autospec(..., spec_set=True)`` of the real
+nidaqmx class, so a misspelt method, attribute or keyword argument fails the test (shown in
 `test_autospec_rejects_wrong_names_and_keywords`). Expected values are the thesis rig's
 (App. C), written out so that a wrong rig constant fails here too.
 """
 
+import logging
 import math
+import threading
 import types
 from unittest import mock
 
 from fivebar_daq.hardware import DaqConfig, HardwareError, NidaqmxHardware
+from fivebar_daq.params import DAQ_NODE_SPEC
+from fivebar_daq.rt_loop import LoopConfig, LoopCore
+from fivebar_daq.shm import FIELD, LoopSeam
+from fivebar_kinematics.params import RIG_SPEC
+from fivebar_testing import harness as testing
 import nidaqmx
-from nidaqmx.constants import AngleUnits, EncoderType, LineGrouping
+from nidaqmx.constants import AngleUnits, EncoderType, Level, LineGrouping, WatchdogAOExpirState
 import nidaqmx.errors
+import nidaqmx.system
+from nidaqmx.system import AOExpirationState, DOExpirationState
 from nidaqmx.task.channels import CIChannel
 from nidaqmx.task.collections import (
     AIChannelCollection, AOChannelCollection, CIChannelCollection, COChannelCollection,
@@ -31,22 +41,48 @@ def _autospec(cls):
 
 class FakeDaq:
     """
-    A stand-in ``nidaqmx`` module whose ``Task`` is an autospec of the real class.
+    A stand-in ``nidaqmx`` module whose ``Task`` and ``system.WatchdogTask`` are autospecs.
 
     Every created task gets autospecs of the real channel collections, and the encoder
-    collection returns an autospec of the real CIChannel. All tasks are attached to one parent
-    mock, so ``self.calls`` records the order of calls across tasks.
+    collection returns an autospec of the real CIChannel. All tasks (and the watchdog task,
+    as ``wdt``) are attached to one parent mock, so ``self.calls`` records the order of calls
+    across tasks.
     """
 
     def __init__(self):
-        """Create the stand-in module with an autospecced Task class."""
+        """Create the stand-in module with autospecced Task and WatchdogTask classes."""
         self.parent = mock.Mock()
         self.tasks = []
+        self.watchdogs = []
         self.fail_on_task = None  # index of the Task() call that raises, if any
         self.task_error = nidaqmx.errors.DaqNotFoundError('Could not find NI-DAQmx.')
+        self.watchdog_error = None  # raised by WatchdogTask(), if set
+        self.ao_expiration_error = None  # raised by cfg_watchdog_ao_expir_states, if set
         task_cls = mock.create_autospec(nidaqmx.Task, side_effect=self._new_task)
+        watchdog_cls = mock.create_autospec(nidaqmx.system.WatchdogTask,
+                                            side_effect=self._new_watchdog)
+        system = types.SimpleNamespace(
+            WatchdogTask=watchdog_cls, AOExpirationState=nidaqmx.system.AOExpirationState,
+            DOExpirationState=nidaqmx.system.DOExpirationState)
         self.module = types.SimpleNamespace(
-            Task=task_cls, constants=nidaqmx.constants, errors=nidaqmx.errors)
+            Task=task_cls, constants=nidaqmx.constants, errors=nidaqmx.errors, system=system)
+
+    def _new_watchdog(self, *args, **kwargs):
+        if self.watchdog_error is not None:
+            raise self.watchdog_error
+        watchdog = _autospec(nidaqmx.system.WatchdogTask)
+        watchdog.expired = False
+        if self.ao_expiration_error is not None:
+            watchdog.cfg_watchdog_ao_expir_states.side_effect = self.ao_expiration_error
+        self.parent.attach_mock(watchdog, 'wdt')
+        self.watchdogs.append(watchdog)
+        return watchdog
+
+    @property
+    def wdt(self):
+        """Return the (one) watchdog task."""
+        (watchdog,) = self.watchdogs
+        return watchdog
 
     def _new_task(self, *args, **kwargs):
         if self.fail_on_task == len(self.tasks):
@@ -100,15 +136,22 @@ class FakeDaq:
         """Return the parent-mock attribute name of ``task``."""
         return f'task{self.tasks.index(task)}'
 
-    def io_calls(self):
-        """Return (task role, method, args, kwargs) of every write/start/close, in order."""
-        roles = {self.name(self.ao): 'ao', self.name(self.do): 'do'}
+    def io_calls(self, watchdog=False):
+        """
+        Return (task role, method, args, kwargs) of every write/start/close, in order.
+
+        ``watchdog``: also the watchdog task's calls (role ``'wdt'``: start, reset_timer,
+        clear_expiration, close).
+        """
+        roles = {self.name(self.ao): 'ao', self.name(self.do): 'do', 'wdt': 'wdt'}
         for i, task in enumerate(self.encoders):
             roles[self.name(task)] = f'enc{i}'
         out = []
         for c in self.parent.mock_calls:
             task_name, _, method = c[0].partition('.')
-            if method in ('write', 'start', 'close', 'stop'):
+            if task_name == 'wdt' and not watchdog:
+                continue
+            if method in ('write', 'start', 'close', 'stop', 'reset_timer', 'clear_expiration'):
                 out.append((roles[task_name], method, c[1], c[2]))
         return out
 
@@ -123,6 +166,7 @@ def daq():
 def hw(daq):
     """Provide configured and started hardware on the stand-in, with the call log cleared."""
     hardware = NidaqmxHardware(DaqConfig(), nidaqmx_module=daq.module)
+    hardware.watchdog_start_grace = 0.0  # exact call sequences: no helper-thread pets
     hardware.configure()
     hardware.start()
     daq.identify()
@@ -221,6 +265,13 @@ def test_autospec_rejects_wrong_names_and_keywords(daq):
     channel = task.ci_channels.add_ci_ang_encoder_chan(counter='Dev2/ctr0')
     with pytest.raises(AttributeError):
         channel.ci_encoder_a_input_terminal = '/Dev2/PFI0'
+    with pytest.raises(TypeError):
+        daq.module.system.WatchdogTask(device='Dev1', timeout=0.1)
+    watchdog = daq.module.system.WatchdogTask(device_name='Dev1', timeout=0.1)
+    with pytest.raises(AttributeError):
+        watchdog.reset()
+    with pytest.raises(TypeError):
+        watchdog.cfg_watchdog_do_expir_states(states=[])
 
     class Misspelt(NidaqmxHardware):
         def _write_volts(self, volts):
@@ -445,6 +496,260 @@ def test_start_error_becomes_hardware_error(daq):
     assert hardware.close() is True
     for task in daq.tasks:
         task.close.assert_called_once_with()
+
+
+# ------------------------------------------------------------------ hardware watchdog
+
+def _ao_states():
+    return [AOExpirationState(physical_channel='Dev1/ao0', expiration_state=0.0,
+                              output_type=WatchdogAOExpirState.VOLTAGE),
+            AOExpirationState(physical_channel='Dev1/ao1', expiration_state=0.0,
+                              output_type=WatchdogAOExpirState.VOLTAGE)]
+
+
+def test_configure_creates_the_watchdog_with_its_expiration_states(daq):
+    """The AO device's watchdog: enable line low and both AO 0 V on expiry, not yet started."""
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    hardware.configure()
+    daq.module.system.WatchdogTask.assert_called_once_with(device_name='Dev1', timeout=0.1)
+    wdt = daq.wdt
+    wdt.cfg_watchdog_do_expir_states.assert_called_once_with([DOExpirationState(
+        physical_channel='Dev1/port0/line0', expiration_state=Level.LOW)])
+    wdt.cfg_watchdog_ao_expir_states.assert_called_once_with(_ao_states())
+    wdt.start.assert_not_called()
+    assert hardware.watchdog_protects_ao
+    assert hardware.watchdog_status == ('armed on Dev1: 0.1 s without a pet -> enable line '
+                                        'Dev1/port0/line0 low and Dev1/ao0 and Dev1/ao1 0 V')
+    hardware.close()
+
+
+def test_start_starts_the_watchdog_first_and_pets_it_after_the_safe_writes(daq):
+    """Start: the watchdog task before every other task, then 0 V, enable low, one pet."""
+    hardware = NidaqmxHardware(DaqConfig(hardware_watchdog_timeout=0.25),
+                               nidaqmx_module=daq.module)
+    hardware.watchdog_start_grace = 0.0
+    hardware.configure()
+    daq.module.system.WatchdogTask.assert_called_once_with(device_name='Dev1', timeout=0.25)
+    hardware.start()
+    calls = daq.io_calls(watchdog=True)
+    assert calls[0] == ('wdt', 'start', (), {})
+    assert sorted(role for role, method, *_ in calls[1:5]) == ['ao', 'do', 'enc0', 'enc1']
+    assert [c[:2] for c in calls[5:]] == [('ao', 'write'), ('do', 'write'),
+                                          ('wdt', 'reset_timer')]
+    hardware.close()
+
+
+def _core(hardware, seam, t):
+    cfg = LoopConfig(rate_hz=200.0, realtime_priority=0, command_timeout=1.0)
+    seam.control.write([0.0, 0.0, 0.0, cfg.torque_limit, 1.0, 0.0, 0.0, 0.0])
+    seam.heartbeat.write((1.0, t[0]))
+    core = LoopCore(cfg, hardware, seam, clock=lambda: t[0])
+    core.open()
+    return core
+
+
+def _cycle(core, seam, t):
+    t[0] += 0.005
+    seam.heartbeat.write((1.0, t[0]))
+    seam.command.write((0.01, 0.0, t[0], 1.0))
+    return core.cycle(t[0])
+
+
+def test_every_loop_cycle_pets_the_watchdog_right_before_the_write(daq):
+    """LoopCore.cycle pets once per cycle, before the AO write (write_torques no longer pets)."""
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    hardware.watchdog_start_grace = 0.0
+    seam = LoopSeam.create(ring_capacity=64, law_slots=4)
+    t = [100.0]
+    try:
+        core = _core(hardware, seam, t)
+        daq.identify()
+        daq.parent.reset_mock()
+        for _ in range(5):
+            assert _cycle(core, seam, t)
+        calls = [c[:2] for c in daq.io_calls(watchdog=True)]
+        pets = [i for i, c in enumerate(calls) if c == ('wdt', 'reset_timer')]
+        assert len(pets) == 5  # one per cycle
+        for i in pets:
+            assert calls[i + 1] == ('ao', 'write')  # the pet comes right before the write
+        records = seam.ring.drain().records
+        assert records[-1, FIELD['tau0']] == pytest.approx(0.01)
+        core.close()
+    finally:
+        seam.close()
+
+
+def test_an_expired_watchdog_faults_the_loop_and_the_safe_stop_clears_it(daq):
+    """Expired: the next pet raises (the loop's cycle raises: fault); close clears, zeroes."""
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    hardware.watchdog_start_grace = 0.0
+    seam = LoopSeam.create(ring_capacity=64, law_slots=4)
+    t = [100.0]
+    try:
+        core = _core(hardware, seam, t)
+        daq.identify()
+        assert _cycle(core, seam, t)
+        daq.wdt.expired = True  # the loop did not pet it in time (stopped, hung)
+        daq.parent.reset_mock()
+        with pytest.raises(HardwareError, match='hardware watchdog of Dev1 expired') as info:
+            _cycle(core, seam, t)
+        assert '0.1 s' in str(info.value) and 'enable low and 0 V' in str(info.value)
+        assert daq.io_calls(watchdog=True) == []  # nothing written after the expiry
+        with pytest.raises(HardwareError, match='expired'):
+            hardware.pet_watchdog()
+
+        def clear(action=None):
+            daq.wdt.expired = False
+        daq.wdt.clear_expiration.side_effect = clear
+        assert core.close() is True  # what loop_main does after the fault
+        calls = daq.io_calls(watchdog=True)
+        assert calls[:3] == [
+            ('wdt', 'clear_expiration', (), {}),
+            ('ao', 'write', ([0.0, 0.0],), {'auto_start': True, 'timeout': TIMEOUT}),
+            ('do', 'write', (False,), {'auto_start': True, 'timeout': TIMEOUT})]
+        assert not hardware.configured and not hardware.enabled
+    finally:
+        seam.close()
+
+
+def _grace_threads():
+    return [t for t in threading.enumerate() if t.name == 'fivebar_watchdog_grace']
+
+
+def test_a_helper_thread_pets_from_the_start_until_the_loop_pets(daq):
+    """Start-up grace: pets every timeout / 4 until the first pet_watchdog, then none."""
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    hardware.configure()
+    hardware.start()
+    pets = daq.wdt.reset_timer
+    assert testing.wait_for(lambda: pets.call_count >= 4, 10.0)  # the thread's pets
+    hardware.pet_watchdog()  # the loop's first cycle
+    assert testing.wait_for(lambda: not _grace_threads(), 10.0)
+    count = pets.call_count
+    hardware.write_torques([0.01, 0.0])  # writes no longer pet either
+    assert pets.call_count == count
+    hardware.close()
+
+
+def test_the_start_up_grace_ends_by_itself(daq):
+    """A client that never pets (the in-thread loop, its writes pet) loses the thread."""
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    hardware.watchdog_start_grace = 0.2
+    hardware.configure()
+    hardware.start()
+    assert _grace_threads()
+    assert testing.wait_for(lambda: not _grace_threads(), 10.0)
+    hardware.close()
+
+
+def test_close_clears_the_watchdog_task_after_the_safe_writes(hw, daq):
+    """Close: 0 V, enable low, then the watchdog task is cleared first, then the others."""
+    hw.set_enable(True)
+    hw.write_torques([0.05, -0.02])
+    daq.parent.reset_mock()
+    assert hw.close() is True
+    calls = daq.io_calls(watchdog=True)
+    assert [c[:2] for c in calls[:3]] == [('ao', 'write'), ('do', 'write'), ('wdt', 'close')]
+    daq.wdt.close.assert_called_once_with()
+    daq.wdt.clear_expiration.assert_not_called()  # it had not expired
+    assert sorted(c[:2] for c in calls[3:]) == [('ao', 'close'), ('do', 'close'),
+                                                ('enc0', 'close'), ('enc1', 'close')]
+
+
+def test_without_the_loop_every_write_pets(hw, daq):
+    """A client that never pets (the in-thread I/O loop) keeps it alive by its writes."""
+    daq.parent.reset_mock()
+    for torque in (0.01, 0.02, 0.0):
+        hw.write_torques([torque, 0.0])
+    assert [c[:2] for c in daq.io_calls(watchdog=True)] == [
+        ('ao', 'write'), ('wdt', 'reset_timer')] * 3
+    hw.pet_watchdog()  # from the first explicit pet on, writes no longer pet
+    daq.parent.reset_mock()
+    hw.write_torques([0.01, 0.0])
+    assert [c[:2] for c in daq.io_calls(watchdog=True)] == [('ao', 'write')]
+
+
+def test_timeout_zero_runs_without_a_watchdog_and_warns(daq, caplog):
+    """hardware_watchdog_timeout 0: no watchdog task, a warning in the log and the status."""
+    hardware = NidaqmxHardware(DaqConfig(hardware_watchdog_timeout=0.0),
+                               nidaqmx_module=daq.module)
+    with caplog.at_level(logging.WARNING, logger='fivebar_daq.hardware'):
+        hardware.configure()
+    daq.module.system.WatchdogTask.assert_not_called()
+    assert hardware.watchdog_status.startswith('OFF (hardware_watchdog_timeout 0)')
+    assert 'leaves the last voltage' in hardware.watchdog_status
+    assert any('hardware watchdog OFF' in r.getMessage() for r in caplog.records)
+    hardware.start()
+    hardware.pet_watchdog()  # a no-op
+    hardware.close()
+
+
+def test_a_device_without_ao_expiration_states_arms_the_enable_line_only(daq, caplog):
+    """The capability check: the AO states refused -> enable line only, a clear warning."""
+    daq.ao_expiration_error = nidaqmx.errors.DaqError(
+        'Specified property is not supported by the device or is not applicable to the task.',
+        -200452)
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    with caplog.at_level(logging.WARNING, logger='fivebar_daq.hardware'):
+        hardware.configure()
+    assert hardware.configured and not hardware.watchdog_protects_ao
+    daq.wdt.cfg_watchdog_do_expir_states.assert_called_once()
+    status = hardware.watchdog_status
+    assert status.startswith('armed on Dev1 for the enable line only')
+    assert 'keep their last voltage' in status and '-200452' in status and '\n' not in status
+    assert any('enable line only' in r.getMessage() for r in caplog.records)
+    hardware.start()
+    daq.wdt.start.assert_called_once_with()
+    hardware.close()
+
+
+def test_a_device_without_a_watchdog_fails_configure_with_the_way_out(daq):
+    """No watchdog on the device: configure fails in one line naming the way out."""
+    daq.watchdog_error = nidaqmx.errors.DaqError(
+        'Watchdog timer is not supported by this device.', -200662)
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    with pytest.raises(HardwareError) as info:
+        hardware.configure()
+    message = str(info.value)
+    assert 'hardware watchdog of Dev1' in message and 'hardware_watchdog_timeout: 0' in message
+    assert '-200662' in message and '\n' not in message
+    assert not hardware.configured
+    for task in daq.tasks:
+        task.close.assert_called_once_with()
+
+
+def test_the_enable_line_expiration_state_is_required(daq):
+    """The DO expiration state refused: configure fails, the watchdog task is closed too."""
+    original = daq._new_watchdog
+
+    def new_watchdog(*args, **kwargs):
+        watchdog = original(*args, **kwargs)
+        watchdog.cfg_watchdog_do_expir_states.side_effect = nidaqmx.errors.DaqError(
+            'Watchdog expiration states for lines in a port must be equal.', -200665)
+        return watchdog
+    daq.module.system.WatchdogTask.side_effect = new_watchdog
+    hardware = NidaqmxHardware(nidaqmx_module=daq.module)
+    with pytest.raises(HardwareError, match='cannot drive the enable line Dev1/port0/line0 low'):
+        hardware.configure()
+    daq.wdt.close.assert_called_once_with()
+    for task in daq.tasks:
+        task.close.assert_called_once_with()
+
+
+def test_watchdog_timeout_is_checked_against_the_loop_rate():
+    """0 (off) or at least two loop periods; the rule lives in the daq_node spec."""
+    assert DAQ_NODE_SPEC.defaults()['hardware_watchdog_timeout'] == 0.1
+    DAQ_NODE_SPEC.validate({'hardware_watchdog_timeout': 0.0})
+    DAQ_NODE_SPEC.validate({'hardware_watchdog_timeout': 0.002, 'rate_hz': 1000.0})
+    with pytest.raises(ValueError, match='two loop periods'):
+        DAQ_NODE_SPEC.validate({'hardware_watchdog_timeout': 0.005})  # 200 Hz: 10 ms
+    for bad in (-0.1, 0.0005, 10.5):
+        with pytest.raises(ValueError, match='hardware_watchdog_timeout'):
+            DAQ_NODE_SPEC.validate({'hardware_watchdog_timeout': bad})
+        with pytest.raises(ValueError, match='DaqConfig.hardware_watchdog_timeout'):
+            DaqConfig(hardware_watchdog_timeout=bad)
+    assert DaqConfig.from_parameters((RIG_SPEC + DAQ_NODE_SPEC).validate(
+        {'hardware_watchdog_timeout': 0.3})).hardware_watchdog_timeout == 0.3
 
 
 # ------------------------------------------------------------------ missing driver / device
