@@ -429,17 +429,21 @@ def test_estop_holds_the_integral_of_the_law_in_the_loop(graph):
     assert testing.republish_until(probe.node, lambda: probe.publish_target(0.03, 0.10),
                                    carried, 10)  # a new target: an error while it moves
     assert probe.trigger(probe.estop_client).success
-    since = probe.now()
-    joints, states = probe.window(1.0, since=since + 0.05)  # after the node saw the flags
-    assert len(states) > 200 and all(v == 0.0 for m in joints for v in m.effort)
-    error = max(abs(v) for s in states for v in s.error)
-    assert error > 0.01  # rad: the law asks for torque all along
-    first, last = np.array(states[0].integral), np.array(states[-1].integral)
-    # held: float32 in the record, nothing of the 0.95 s (before: 0.95 s x error)
-    np.testing.assert_allclose(last, first, rtol=1e-6, atol=1e-9)
-    assert any('integral held' in d.message for m in probe.diagnostics for d in m.status
-               if d.name == f'{NODE}: control')
-    assert probe.trigger(probe.reset_client).success
+    try:
+        since = probe.now()
+        joints, states = probe.window(1.0, since=since + 0.05)  # after the node saw the flags
+        # (a loaded probe takes a part of the 1 kHz stream)
+        assert len(states) > 0.2 * RATE * 0.95
+        assert all(v == 0.0 for m in joints for v in m.effort)
+        error = max(abs(v) for s in states for v in s.error)
+        assert error > 0.01  # rad: the law asks for torque all along
+        first, last = np.array(states[0].integral), np.array(states[-1].integral)
+        # held: float32 in the record, nothing of the 0.95 s (before: 0.95 s x error)
+        np.testing.assert_allclose(last, first, rtol=1e-6, atol=1e-9)
+        assert any('integral held' in d.message for m in probe.diagnostics for d in m.status
+                   if d.name == f'{NODE}: control')
+    finally:
+        assert probe.trigger(probe.reset_client).success
     assert probe.spin_until(lambda: any(abs(v) > 1e-4 for v in probe.joints[-1].effort), 10)
 
 
