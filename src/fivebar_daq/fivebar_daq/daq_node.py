@@ -868,6 +868,10 @@ class HardwareNode(LifecycleNode):
         elif values.get('heartbeat_expired') == 'true':
             level, message = DiagnosticStatus.WARN, ('loop heartbeat expired: the node did not '
                                                      'pet the loop in time, outputs 0 V')
+        elif values.get('hardware_watchdog', '').startswith('OFF') or \
+                'enable line only' in values.get('hardware_watchdog', ''):
+            level, message = DiagnosticStatus.WARN, (f'hardware watchdog: '
+                                                     f'{values["hardware_watchdog"]}')
         elif scheduling_refused:
             level, message = DiagnosticStatus.WARN, (f'running without real-time priority: '
                                                      f'{values["scheduling"]}')
@@ -890,6 +894,7 @@ class HardwareNode(LifecycleNode):
             'loop_pid': str(client.loop.pid or ''),
             'loop_state': str(c['state']),
             'scheduling': str(c['scheduling']),
+            'hardware_watchdog': str(c.get('hardware_watchdog', '')),
             'wait_strategy': cfg.wait_strategy,
             'spin_us': f'{cfg.spin_us:g}',
             'cpu': str(cfg.cpu),

@@ -797,6 +797,7 @@ def loop_main(seam_name: str, config: LoopConfig, parent_pid: Optional[int] = No
         if holder['reason']:
             core.request_stop(holder['reason'])
         core.open()
+        counters.set_text('hardware_watchdog', str(getattr(hw, 'watchdog_status', '')))
         wait = make_waiter(config.wait_strategy, config.spin_us)
         gc.collect()
         gc.freeze()

@@ -368,7 +368,8 @@ FLOAT_COUNTERS = (
     'spare',
 )
 #: The texts (name, bytes).
-TEXTS = (('reason', 512), ('scheduling', 256), ('law_error', 256))  # reason: stop / fault
+TEXTS = (('reason', 512), ('scheduling', 256), ('law_error', 256),  # reason: stop / fault
+         ('hardware_watchdog', 256))  # the backend's watchdog_status after configure
 
 
 class Counters:

@@ -432,6 +432,8 @@ def test_the_loop_is_a_process_of_its_own_with_its_scheduling_in_diagnostics(cli
     values = client.diagnostic_values()
     assert values['io'] == 'process' and values['wait_strategy'] == 'sleep_spin'
     assert values['scheduling'].startswith(('SCHED_FIFO', 'SCHED_OTHER')), values
+    # the backend's hardware watchdog as the loop process configured it (none in simulation)
+    assert values['hardware_watchdog'].startswith('none'), values
     with open(f'/proc/{pid}/cmdline', 'rb') as stream:
         assert b'rclpy' not in stream.read()
     with open(f'/proc/{pid}/maps', encoding='ascii', errors='replace') as stream:

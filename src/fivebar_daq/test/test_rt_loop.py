@@ -407,20 +407,26 @@ def test_loop_process_moves_the_plant_with_a_constant_command():
 
 
 def test_loop_process_heartbeat_expiry_zeroes_and_drops_enable():
-    timeout = 0.1
+    # 0.5 s: the test's own 10 ms heartbeat thread may starve for a while on a loaded machine;
+    # the expiry that counts is the first one after the heartbeat was stopped on purpose
+    timeout = 0.5
     with LoopProcess(_config(heartbeat_timeout=timeout, command_timeout=1.0)) as loop:
         loop.start()
         loop.start_heartbeat(0.01)
         records = []
         loop.send_command(0.02, 0.0)
-        _collect(loop, records, lambda r: r.size and _near(r[-1, FIELD['tau0']], 0.02), 10.0)
+        _collect(loop, records, lambda r: r.size and _near(r[-1, FIELD['tau0']], 0.02)
+                 and not _flags(r[-1]) & FLAGS['heartbeat'], 10.0)
         loop.stop_heartbeat()
+        loop.send_command(0.02, 0.0)  # fresh: the command watchdog (1 s) stays quiet
         last_beat = loop.seam.heartbeat.read()[1][1]
+        before = loop.counters()['heartbeat_expiries']
 
         def expired(r):
             return r.size and _flags(r[-1]) & FLAGS['heartbeat']
         merged = _collect(loop, records, expired, 10.0 + 10 * timeout)
         assert expired(merged), 'no heartbeat expiry seen'
+        merged = merged[merged[:, FIELD['t']] >= last_beat]
         flags = merged[:, FIELD['flags']].astype(int)
         first = np.argmax((flags & FLAGS['heartbeat']) != 0)
         t_zero = merged[first, FIELD['t']]
@@ -430,7 +436,7 @@ def test_loop_process_heartbeat_expiry_zeroes_and_drops_enable():
         assert np.all(after[:, FIELD['tau0']] == 0.0) and np.all(after[:, FIELD['tau1']] == 0.0)
         assert np.all((after[:, FIELD['flags']].astype(int) & FLAGS['enabled']) == 0)
         assert first > 0 and _near(merged[first - 1, FIELD['tau0']], 0.02)  # drove until then
-        assert loop.alive and loop.counters()['heartbeat_expiries'] == 1
+        assert loop.alive and loop.counters()['heartbeat_expiries'] == before + 1
         # the node is back: enable high, output 0 until a new command
         loop.start_heartbeat(0.01)
         merged = _collect(loop, records,
