@@ -43,7 +43,8 @@ While active it:
 Joint states older than ``max_state_age``, with NaN, or before any target → zero torque.
 
 Integral windup across gaps (issue #12): the PID integrates only while its output is applied.
-The effort of each joint state is the torque the DAQ applied; when it is exactly zero on both
+The effort of each joint state is the torque the DAQ applied (in-process: the sample's effort,
+the torques of the previous cycle); when it is exactly zero on both
 joints while the controller's last command was not (e-stop latched, the DAQ's watchdog, the
 DAQ not active), the integral is held (the PID runs on with it frozen). A stale, NaN or
 unassembled sample (zero torque) restarts the PID's time base, and a step longer than
