@@ -161,7 +161,7 @@ setup_system() {
     for pair in colcon_core:colcon-common-extensions colcon_ros:colcon-ros pytest:pytest \
                 hypothesis:hypothesis rosbags:rosbags nidaqmx:nidaqmx matplotlib:matplotlib \
                 flake8:flake8 pydocstyle:pydocstyle importlinter:import-linter \
-                urdf_parser_py:urdf-parser-py; do
+                urdf_parser_py:urdf-parser-py scipy:scipy control:control; do
         mod="${pair%%:*}"; dist="${pair#*:}"
         "$py" -c "import $mod" 2>/dev/null || pkgs+=("$(pinned "$dist")")
     done

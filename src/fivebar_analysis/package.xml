@@ -14,6 +14,7 @@
   <exec_depend>fivebar_daq</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
 
   <!-- bench/bench_ros_transport.py (the ROS-transport run, used by test_gain_study) -->
   <test_depend>fivebar_testing</test_depend>
