@@ -35,6 +35,10 @@ setup(
         'console_scripts': [
             'record_session = fivebar_bringup.record_session:main',
             'analyze_session = fivebar_bringup.analyze_session:main',
+            'commission = fivebar_bringup.commission:main',
+            'excite = fivebar_bringup.excite:main',
+            'identify = fivebar_bringup.identify:main',
+            'tune = fivebar_bringup.tune:main',
         ],
     },
 )
