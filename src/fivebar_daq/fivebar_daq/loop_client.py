@@ -40,13 +40,20 @@ def flag_set(row, name: str) -> bool:
 
 
 class _Rolling:
-    """The last ``size`` values of a few record fields, for percentiles."""
+    """
+    The last ``size`` values of a few record fields, for percentiles.
+
+    A ring: :meth:`add` writes a batch at the write index (O(batch), nothing shifted);
+    :meth:`_ordered` returns the kept values oldest first, for :meth:`summary` (at the
+    diagnostics' rate, not the loop's).
+    """
 
     def __init__(self, size: int):
         self.t = np.zeros(size)
         self.cycle = np.zeros(size)
         self.law = np.zeros(size)
         self.n = 0
+        self.head = 0  # where the next value goes
         self.size = size
         self.lock = threading.Lock()
 
@@ -57,17 +64,26 @@ class _Rolling:
             return
         rows = rows[-k:]
         with self.lock:
+            first = min(k, self.size - self.head)  # up to the end of the arrays, then wrap
             for array, column in ((self.t, _T), (self.cycle, _CYCLE), (self.law, _LAW)):
-                array[:-k] = array[k:]
-                array[-k:] = rows[:, column]
+                array[self.head:self.head + first] = rows[:first, column]
+                array[:k - first] = rows[first:, column]
+            self.head = (self.head + k) % self.size
             self.n = min(self.size, self.n + k)
+
+    def _ordered(self, array: np.ndarray) -> np.ndarray:
+        """Return a copy of the kept values of ``array``, oldest first (call with the lock)."""
+        start = self.head - self.n
+        if start >= 0:
+            return array[start:self.head].copy()
+        return np.concatenate((array[start:], array[:self.head]))
 
     def summary(self, period: float) -> dict:
         with self.lock:
             n = self.n
-            t = self.t[-n:].copy()
-            cycle = self.cycle[-n:].copy()
-            law = self.law[-n:].copy()
+            t = self._ordered(self.t)
+            cycle = self._ordered(self.cycle)
+            law = self._ordered(self.law)
         out = {'samples': n}
         if n >= 3:
             dt = np.diff(t)

@@ -356,6 +356,39 @@ def test_torque_limit_above_the_clamp_is_refused(seam):
     assert not hw.configured
 
 
+def test_rolling_statistics_keep_the_last_values_in_order_across_the_ring():
+    """The drain's rolling window (a ring) holds exactly the last ``size`` rows, oldest first."""
+    from fivebar_daq.loop_client import _Rolling
+    size = 7
+    rolling = _Rolling(size)
+    rng = np.random.default_rng(3)
+    kept = []  # the reference: every non-final row so far
+    seq = 0
+    for batch in (1, 3, 5, 2, 7, 0, 9, 4, 6, 13, 1, 1):
+        rows = np.zeros((batch, len(FIELD)))
+        for row in rows:
+            seq += 1
+            row[FIELD['t']] = 0.005 * seq + rng.uniform(0.0, 1e-4)
+            row[FIELD['cycle_time']] = rng.uniform(0.0, 1e-3)
+            row[FIELD['law_time']] = rng.uniform(0.0, 1e-4)
+        if batch > 2:
+            rows[1, FIELD['flags']] = FLAGS['final']  # never counted
+        rolling.add(rows)
+        kept += [r for r in rows if not int(r[FIELD['flags']]) & FLAGS['final']]
+        last = np.array(kept[-size:]).reshape(-1, len(FIELD))
+        assert rolling.n == len(last)
+        with rolling.lock:
+            for array, name in ((rolling.t, 't'), (rolling.cycle, 'cycle_time'),
+                                (rolling.law, 'law_time')):
+                np.testing.assert_array_equal(rolling._ordered(array), last[:, FIELD[name]])
+        summary = rolling.summary(0.005)
+        assert summary['samples'] == len(last)
+        if len(last) >= 3:
+            span = last[-1, FIELD['t']] - last[0, FIELD['t']]
+            assert summary['rate_hz'] == pytest.approx((len(last) - 1) / span)
+            assert summary['law_max'] == last[:, FIELD['law_time']].max()
+
+
 # --------------------------------------------------------------------------- the process
 
 def _config(**kw):
