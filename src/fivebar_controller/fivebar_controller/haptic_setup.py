@@ -23,6 +23,17 @@ is always accepted. Every stored pair is checked, enabled or not, so the node ne
 outside the bound (switching an effect on cannot make it unstable; changing the rate or the
 friction gain re-checks them all). See docs/stability.md.
 
+With ``passivity.layer`` on (the time-domain passivity layer, :mod:`fivebar_controller.
+passivity`, configured on the controller by :meth:`HapticSetup.apply`), a pair outside that
+bound is accepted up to the layer's stiffness cap, min(``passivity.max_stiffness``, the
+device's: the torque-limited force over :data:`CAP_COUNTS` encoder counts,
+:class:`DevicePassivity`), and what would have been refused is listed in
+:attr:`HapticSetup.notes` as 'rendered with passivity control' (the nodes log it). The layer
+is off by default: the a-priori bound then holds for any hand without run-time bookkeeping,
+and the observer is exact only when ``passivity.delay_samples`` is the path's real delay (0
+in haptic_loop_node's loop process; across processes a command can arrive late or be skipped,
+so the force held is not always the one assumed).
+
 :class:`PlantCompensation` gives the feed-forward's gravity and friction torques from the
 plant model (``plant.*``).
 """
@@ -32,20 +43,67 @@ import math
 import numpy as np
 
 from fivebar_dynamics.plant import FiveBarPlant, PlantParams
+from fivebar_kinematics import rig
 from fivebar_parameters.spec import ParameterError
 
+from . import passivity as tdpa
 from . import stability
 from .force import FrictionModel
 from .haptics import (HapticParameterError, SpringDamper, ViscousField, VirtualWall,
                       WorkspaceBoundary)
 from .params import HAPTIC_SPEC, haptic_values, plant_values
 
-__all__ = ['HapticSetup', 'PlantCompensation', 'WALL_GRID_SPACING']
+__all__ = ['DevicePassivity', 'HapticSetup', 'PASSIVITY_NOTE', 'PlantCompensation',
+           'WALL_GRID_SPACING']
 
 _EFFECTS = ('spring', 'wall', 'boundary', 'viscous')
 
 #: Grid spacing (m) of the workspace sampled for the device damping (wall_device_damping's).
 WALL_GRID_SPACING = 0.001
+#: What a change the bound would have refused is, with the passivity layer on.
+PASSIVITY_NOTE = 'rendered with passivity control'
+#: Encoder counts the torque-limited force of the stiffest accepted effect must span.
+CAP_COUNTS = 10
+#: Every n-th grid point is used for the end-effector mass (a mass matrix per point).
+_MASS_STRIDE = 20
+
+
+class DevicePassivity:
+    """
+    The device's numbers behind the passivity layer's bounds (from the workspace grid).
+
+    ``mass`` (kg): the smallest eigenvalue of the end-effector mass matrix J⁻ᵀ·M·J⁻¹ over the
+    workspace (every :data:`_MASS_STRIDE`-th grid point); ``count_displacement`` (m): the largest
+    end-effector displacement of one encoder count (resolution × the largest Jacobian column
+    norm); ``force_limit`` (N): the smallest end-effector force the torque limit allows in every
+    direction (torque limit / the largest column norm); ``stiffness_cap`` (N/m):
+    ``passivity.stiffness_cap(force_limit, count_displacement, CAP_COUNTS)``.
+    """
+
+    def __init__(self, kinematics, plant_params, theta, torque_limit,
+                 resolution=rig.ENCODER_RESOLUTION):
+        """Compute the numbers on the grid's motor angles ``theta`` (N, 2) rad."""
+        jac = kinematics.jacobian(theta)
+        column = float(np.nanmax(np.hypot(jac[..., 0, :], jac[..., 1, :])))
+        plant = FiveBarPlant(plant_params, kinematics.geometry)
+        masses = []
+        for q in theta[::_MASS_STRIDE]:
+            j = kinematics.jacobian(q)
+            inv = np.linalg.inv(j)
+            masses.append(np.linalg.eigvalsh(inv.T @ plant.mass_matrix(q) @ inv)[0])
+        self.mass = float(np.min(masses))
+        self.count_displacement = float(resolution) * column
+        self.force_limit = float(np.min(torque_limit)) / column
+        self.stiffness_cap = tdpa.stiffness_cap(self.force_limit, self.count_displacement,
+                                                CAP_COUNTS)
+
+    def damping_cap(self, rate_hz, delay_samples):
+        """Return ``passivity.damping_bound`` of :attr:`mass` at the loop rate (N·s/m)."""
+        return tdpa.damping_bound(self.mass, rate_hz, delay_samples)
+
+    def velocity_floor(self, rate_hz):
+        """Return the velocity of one encoder count per period (m/s): δx·rate, the noise."""
+        return float(rate_hz) * self.count_displacement
 
 
 class PlantCompensation:
@@ -105,9 +163,13 @@ class HapticSetup:
     when refused). See the module docstring for the refusal rule.
     """
 
-    def __init__(self, kinematics, plant_params=None):
+    def __init__(self, kinematics, plant_params=None, torque_limit=rig.TORQUE_LIMIT):
         """Bind to the kinematics and the plant's parameters; the settings start at defaults."""
         self.kinematics = kinematics
+        self.torque_limit = torque_limit
+        self._device = None
+        #: what the last :meth:`check` accepted only with the passivity layer (log them)
+        self.notes = []
         self.plant_params = plant_params if plant_params is not None else PlantParams()
         self.joint_damping = np.array(self.plant_params.viscous_friction, dtype=float)
         self.compensation = PlantCompensation(self.plant_params, kinematics.geometry)
@@ -124,7 +186,8 @@ class HapticSetup:
         The settings are checked (passivity included) but not applied; ValueError with the
         reason when refused. Apply them with :meth:`apply`.
         """
-        setup = cls(kinematics, PlantParams.from_dict(plant_values(values)))
+        setup = cls(kinematics, PlantParams.from_dict(plant_values(values)),
+                    values.get('torque_limit', rig.TORQUE_LIMIT))
         parsed, why = setup.check(haptic_values(values))
         if parsed is None:
             raise ValueError(why)
@@ -184,6 +247,37 @@ class HapticSetup:
         b = stability.device_damping(self.kinematics, theta[band], self.joint_damping, n)
         return float(np.min(b))
 
+    def device(self):
+        """Return the device's :class:`DevicePassivity` numbers (computed once, ~0.3 s)."""
+        if self._device is None:
+            _, theta = self._grid()
+            self._device = DevicePassivity(self.kinematics, self.plant_params, theta,
+                                           self.torque_limit)
+        return self._device
+
+    def layer_settings(self, parsed):
+        """
+        Return the passivity layer's (enabled, rate_hz, delay, max_damping, velocity_floor).
+
+        max_damping = min(passivity.max_damping, the device's bound at this rate and delay);
+        velocity_floor: one encoder count per period (the PC's backward-difference velocity
+        of the measured positions is noise below it). Off: the device's
+        numbers are not computed (the layer only observes).
+        """
+        on = bool(parsed['passivity.layer'])
+        rate = parsed['control_rate_hz']
+        delay = parsed['passivity.delay_samples']
+        if not on:
+            return False, rate, delay, parsed['passivity.max_damping'], 0.0
+        dev = self.device()
+        return (True, rate, delay,
+                min(parsed['passivity.max_damping'], dev.damping_cap(rate, delay)),
+                dev.velocity_floor(rate))
+
+    def stiffness_cap(self, parsed):
+        """Return the stiffest effect accepted with the layer on (N/m): spec cap ∧ device."""
+        return min(parsed['passivity.max_stiffness'], self.device().stiffness_cap)
+
     def passivity(self, parsed):
         """
         Return [(effect, K, B, b, ok, reason)] of the passivity check of parsed settings.
@@ -233,9 +327,21 @@ class HapticSetup:
             rows = self.passivity(parsed)
         except (ParameterError, ValueError, TypeError) as error:
             return None, str(error)
+        notes = []
+        layer = parsed['passivity.layer']
+        cap = self.stiffness_cap(parsed) if layer and not all(r[4] for r in rows) else 0.0
         for effect, k, bv, b, ok, why in rows:
             if ok:
                 continue
+            if layer and k <= cap:
+                notes.append(f'{effect} stiffness {k:g} N/m with damping {bv:g} N·s/m at '
+                             f'control_rate_hz = {parsed["control_rate_hz"]:g} Hz: '
+                             f'{PASSIVITY_NOTE} (outside the a-priori bound: {why})')
+                continue
+            if layer:
+                return None, (f'{effect} stiffness {k:g} N/m is above the passivity layer\'s '
+                              f'cap {cap:.4g} N/m (passivity.max_stiffness and the device: '
+                              f'the torque-limited force over {CAP_COUNTS} encoder counts)')
             # The decisive numbers first: a node's log and parameter answer cut long reasons.
             where = ('along the wall normal over the wall and a '
                      f'{parsed["passivity.wall_depth"] * 1e3:g} mm band behind it'
@@ -247,6 +353,7 @@ class HapticSetup:
                           f'the passivity bound at control_rate_hz = '
                           f'{parsed["control_rate_hz"]:g} Hz{note}: {why}; b: device damping '
                           f'{where}, from plant.viscous_friction{scaled}')
+        self.notes = notes
         return parsed, ''
 
     def apply(self, controller, changes=None, checked=None):
@@ -297,6 +404,8 @@ class HapticSetup:
             else:
                 scene.add(fresh[name](kw))
         controller.force.singularity_policy = p['singularity_policy']
+        on, rate, delay, damping, floor = self.layer_settings(p)
+        controller.passivity.configure(rate, delay, damping, floor, enabled=on)
         gains = p['compensation.gravity'], p['compensation.friction']
         # No source at all when both gains are 0: the cycle then skips the feed-forward.
         controller.force.set_compensation(self.compensation if any(gains) else None,

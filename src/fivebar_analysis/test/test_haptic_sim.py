@@ -1,0 +1,57 @@
+"""Simulated-hand tests of the passivity layer (issue #14): fivebar_analysis.haptic_sim."""
+
+import numpy as np
+import pytest
+
+from fivebar_analysis import haptic_sim as hs
+from fivebar_dynamics.hand import Hand
+
+HANDS = hs.hand_set()
+IDS = [h.name for h in HANDS]
+
+
+def check(run):
+    """Assert the three criteria of the brief on a judged run (with the reason on failure)."""
+    assert run.stable, hs.summary(run)
+    # energy: what the actuators put out over the run <= what they took in + the tolerance,
+    # i.e. the energy that left the device never exceeds what the hand put in
+    assert run.energy_out <= run.energy_tolerance
+    if not run.hand.lets_go and not run.hand.amplitude and not run.saturated:
+        kd = run.stiffness * run.rest_penetration
+        assert run.rest_force == pytest.approx(kd, rel=0.05)
+
+
+@pytest.mark.parametrize('hand', HANDS, ids=IDS)
+def test_a_1000_n_per_m_wall_at_1_khz_is_passive_for_every_hand(hand):
+    # one full period of delay (the command answers the previous sample): the harder case
+    check(hs.run_contact(hand, 1000.0, 1000.0, True, delay_samples=1))
+
+
+@pytest.mark.parametrize('hand', HANDS, ids=IDS)
+def test_a_200_hz_in_loop_wall_is_passive_for_every_hand(hand):
+    check(hs.run_contact(hand, 100.0, 200.0, True, delay_samples=0))
+
+
+def test_without_the_layer_the_same_wall_oscillates_and_gives_energy():
+    run = hs.run_contact(HANDS[0], 1000.0, 1000.0, False, delay_samples=1)
+    assert not run.stable
+    assert run.energy_out > 10.0 * run.energy_tolerance
+    assert 'sustained oscillation' in run.reason
+
+
+def test_a_1_n_push_penetrates_at_most_1_5_mm_at_1_khz():
+    run = hs.run_contact(Hand(mass=0.05, push=1.0), 1000.0, 1000.0, True, delay_samples=1)
+    check(run)
+    assert 0.0 < run.rest_penetration <= 1.5e-3
+
+
+def test_free_space_stays_transparent_with_the_layer_on():
+    # The hand drags the device across free space (the wall 30 mm below): nothing rendered,
+    # no energy through the actuators, the layer never acts.
+    wall = hs.HandWall(point=(0.04, 0.09), approach_distance=0.03, duration=0.4)
+    hand = Hand(mass=0.1, push=0.3, direction=(1.0, 0.3))
+    run = hs.run_contact(hand, 1000.0, 1000.0, True, wall=wall, delay_samples=1)
+    assert np.all(run.penetration < 0.0)
+    assert np.all(run.force == 0.0) and np.all(run.actuator_work == 0.0)
+    assert run.activations == 0 and np.all(run.energy == 0.0)
+    assert np.max(np.abs(run.hand_work)) > 1e-4  # the hand did move it
