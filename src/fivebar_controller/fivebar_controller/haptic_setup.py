@@ -51,10 +51,11 @@ from . import stability
 from .force import FrictionModel
 from .haptics import (HapticParameterError, SpringDamper, ViscousField, VirtualWall,
                       WorkspaceBoundary)
-from .params import HAPTIC_SPEC, haptic_values, plant_values
+from .params import HAPTIC_SPEC, haptic_values, PID_SPEC, plant_values
+from .pid import PidConfig
 
-__all__ = ['DevicePassivity', 'HapticSetup', 'PASSIVITY_NOTE', 'PlantCompensation',
-           'WALL_GRID_SPACING']
+__all__ = ['apply_settings', 'DevicePassivity', 'HapticSetup', 'PASSIVITY_NOTE',
+           'PlantCompensation', 'WALL_GRID_SPACING']
 
 _EFFECTS = ('spring', 'wall', 'boundary', 'viscous')
 
@@ -418,3 +419,34 @@ class HapticSetup:
     def settings(self):
         """Return a copy of the current parsed settings."""
         return dict(self._parsed)
+
+
+def apply_settings(core, haptics, changes, values, checked=None):
+    """
+    Apply accepted runtime settings to a controller: the one rule the node and the law share.
+
+    ``core``: the :class:`~fivebar_controller.controller.FiveBarController`; ``haptics``: its
+    :class:`HapticSetup`; ``changes``: the settings that changed (by name); ``values``: all
+    current settings after the change (the node's values, the law's merged settings);
+    ``checked``: what :meth:`HapticSetup.check` (node) or :meth:`HapticSetup.parse` (law, the
+    node already checked) returned for the haptic changes, so the millisecond passivity check
+    is not run again (None: checked here). The haptic settings, the torque limit and the PID
+    (re-built when a gain or the limit changed), approach, cross-fade time, force-command
+    timeout, and last the mode (its cross-fade starts from the torque last applied). Returns
+    True when the mode switched (the switch zeroed the force command). ValueError from a
+    setter (nothing after it is applied).
+    """
+    haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
+    if haptic:
+        haptics.apply(core, haptic, checked=checked)
+    if 'torque_limit' in changes:
+        core.set_torque_limit(values['torque_limit'])
+    if set(changes) & set(PID_SPEC.names) or 'torque_limit' in changes:
+        core.set_pid_config(PidConfig.from_values(values, core.torque_limit))
+    core.set_approach(values['approach'], values['approach_speed'])
+    core.set_switch_time(values['switch_time'])
+    core.set_force_command_timeout(values['force_command_timeout'])
+    switched = values['mode'] != core.mode
+    if switched:
+        core.set_mode(values['mode'])
+    return switched

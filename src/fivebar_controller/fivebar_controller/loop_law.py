@@ -91,9 +91,8 @@ import numpy as np
 
 from .controller import _COLLINEAR, _HELD, _IDLE, _NO_TARGET, _NOT_FINITE, \
     FiveBarController, StepBuffer
-from .haptic_setup import HapticSetup
+from .haptic_setup import apply_settings, HapticSetup
 from .params import HAPTIC_SPEC, MOTION_SPEC, node_spec, PID_SPEC
-from .pid import PidConfig
 
 __all__ = ['ControllerLaw', 'decode_params', 'decode_report', 'decode_settings',
            'encode_params', 'encode_settings', 'HEADER_SLOTS', 'LAW_NAME', 'law_kwargs',
@@ -512,21 +511,11 @@ class ControllerLaw:
         changes = {k: v for k, v in merged.items() if self.settings.get(k) != v}
         if not changes:
             return
-        core = self.core
         haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
-        if haptic:
-            # validated and passivity-checked by the node: parse only (no millisecond check)
-            parsed = HapticSetup.parse(HAPTIC_SPEC.validate(haptic, base=self.haptics.values))
-            self.haptics.apply(core, haptic, checked=parsed)
-        if 'torque_limit' in changes:
-            core.set_torque_limit(merged['torque_limit'])
-        if set(changes) & set(PID_SPEC.names) or 'torque_limit' in changes:
-            core.set_pid_config(PidConfig.from_values(merged, core.torque_limit))
-        core.set_approach(merged['approach'], merged['approach_speed'])
-        core.set_switch_time(merged['switch_time'])
-        core.set_force_command_timeout(merged['force_command_timeout'])
-        if merged['mode'] != core.mode:
-            core.set_mode(merged['mode'])
+        # validated and passivity-checked by the node: parse only (no millisecond check)
+        parsed = HapticSetup.parse(HAPTIC_SPEC.validate(haptic, base=self.haptics.values)) \
+            if haptic else None
+        apply_settings(self.core, self.haptics, changes, merged, checked=parsed)
         self.settings = merged
 
     def _report_off(self):
