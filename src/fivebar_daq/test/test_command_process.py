@@ -21,7 +21,6 @@ import sys
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from fivebar_daq.command import sanity_bound
 from fivebar_kinematics import rig
 from fivebar_testing import harness as testing
@@ -29,7 +28,6 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -48,19 +46,11 @@ HUGE = 100_000
 LOG_LINE_LIMIT = 300
 
 
-class Client:
-    """An rclpy node spun in a thread: records /joint_states and /diagnostics, publishes."""
+class Client(testing.SpunClient):
+    """The harness's spun client (/joint_states, /diagnostics) with this test's publishers."""
 
     def __init__(self):
-        testing.setup_test_domain()
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('command_process_test', context=self.context)
-        self.lock = threading.Lock()
-        self.states = []  # (receive time, JointState)
-        self.diagnostics = []
-        self.node.create_subscription(JointState, '/joint_states', self._on_state, 100)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        super().__init__('command_process_test')
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.command_pub = self.node.create_publisher(JointState, '/fivebar/effort_command',
                                                       qos)
@@ -68,50 +58,12 @@ class Client:
         self.hostile_pub = self.node.create_publisher(JointState, '/fivebar/effort_command',
                                                       qos)
         self.force_pub = self.node.create_publisher(WrenchStamped, '/fivebar/external_force', 10)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
         self._streams = []
-
-    def _spin(self):
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def _on_state(self, msg):
-        with self.lock:
-            self.states.append((time.monotonic(), msg))
-
-    def _on_diag(self, msg):
-        with self.lock:
-            self.diagnostics.append(msg)
-
-    def clear(self):
-        with self.lock:
-            self.states.clear()
-            self.diagnostics.clear()
-
-    def last(self):
-        with self.lock:
-            return self.states[-1][1] if self.states else None
-
-    def count(self):
-        with self.lock:
-            return len(self.states)
-
-    def since(self, t0):
-        with self.lock:
-            return [(t, msg) for t, msg in self.states if t >= t0]
+        self.start_spinning()
 
     def diagnostic_values(self):
-        with self.lock:
-            arrays = list(self.diagnostics)
-        for array in reversed(arrays):
-            for status in array.status:
-                if NODE in status.name:
-                    return {kv.key: kv.value for kv in status.values}
-        return {}
+        """Return the key/values of the node's newest /diagnostics status, or {}."""
+        return super().diagnostic_values(NODE)
 
     def counter(self, key):
         return int(self.diagnostic_values().get(key, -1))
@@ -159,14 +111,7 @@ class Client:
 
     def close(self):
         self.stop_streams()
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        self.node = self.executor = self.command_pub = self.hostile_pub = None
-        self.force_pub = None
-        gc.collect()
+        super().close()
 
 
 def _command(efforts, names=('theta1', 'theta2')):

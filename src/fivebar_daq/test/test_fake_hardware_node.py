@@ -9,7 +9,6 @@ checked loosely (±10 % over 2 s); the jitter
 figures come from bench/bench_joint_states.py.
 """
 
-import gc
 import json
 import math
 import os
@@ -17,7 +16,7 @@ import signal
 import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from fivebar_daq.daq_node import OUTPUTS_SAFE
 from fivebar_testing import harness as testing
 from geometry_msgs.msg import WrenchStamped
@@ -27,8 +26,6 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, SetParameters
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -36,56 +33,22 @@ NODE = 'fake_hardware_node'
 START_TIMEOUT = 30.0
 
 
-class Client:
-    """An rclpy node in a background thread: records /joint_states and /diagnostics."""
+class Client(testing.SpunClient):
+    """The harness's spun client (/joint_states, /diagnostics) with this test's interfaces."""
 
     def __init__(self):
-        testing.setup_test_domain()
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('fake_hw_test_client', context=self.context)
-        self.lock = threading.Lock()
-        self.states = []  # (receive time, JointState)
-        self.diagnostics = []
-        self.node.create_subscription(JointState, '/joint_states', self._on_state, 100)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                      self.diagnostics.append, 10)
+        super().__init__('fake_hw_test_client')
         self.command_pub = self.node.create_publisher(JointState, '/fivebar/effort_command', 10)
         self.force_pub = self.node.create_publisher(WrenchStamped, '/fivebar/external_force', 10)
         self.estop = self.node.create_client(Trigger, '/fivebar/estop')
         self.reset = self.node.create_client(Trigger, '/fivebar/reset')
         self.change_state = self.node.create_client(ChangeState, f'/{NODE}/change_state')
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
         self._streaming = None
-
-    def _spin(self):
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def _on_state(self, msg):
-        with self.lock:
-            self.states.append((time.monotonic(), msg))
-
-    def clear(self):
-        with self.lock:
-            self.states.clear()
-        self.diagnostics.clear()
-
-    def last(self):
-        with self.lock:
-            return self.states[-1][1] if self.states else None
-
-    def count(self):
-        with self.lock:
-            return len(self.states)
+        self.start_spinning()
 
     def since(self, t0):
-        with self.lock:
-            return [msg for t, msg in self.states if t >= t0]
+        """Return the joint states received at or after ``t0``."""
+        return [msg for _, msg in super().since(t0)]
 
     # -- commands ------------------------------------------------------------------------------
     def command(self, efforts, names=('theta1', 'theta2')):
@@ -123,25 +86,11 @@ class Client:
 
     def diagnostic_values(self):
         """Return the key/values of the latest diagnostics status of the node, or {}."""
-        for array in reversed(self.diagnostics):
-            for status in array.status:
-                if NODE in status.name:
-                    return {kv.key: kv.value for kv in status.values}
-        return {}
+        return super().diagnostic_values(NODE)
 
     def close(self):
         self.stop_stream()
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        # collect the rclpy objects here: a later fork (flake8's process pool) must not
-        # garbage-collect DDS handles in the child
-        self.node = self.executor = None
-        self.estop = self.reset = self.change_state = None
-        self.command_pub = self.force_pub = None
-        gc.collect()
+        super().close()
 
 
 @pytest.fixture(scope='module')

@@ -10,6 +10,17 @@ Test harness for the fivebar node tests (every package uses it).
 - Node processes: :class:`NodeProcess` starts an installed executable (as ``ros2 run`` would) in
   its own session with its output in a log file, and always stops it.
 - Polling: :func:`wait_for`, and with rclpy :func:`spin_until` and :func:`call_service`.
+- A recording client spun in a thread of its own: :class:`SpunClient` (/joint_states with the
+  receive time, /diagnostics), for tests that block while the graph runs.
+- Priority: the graph under test runs at the priority a control deployment gives it (the DAQ's
+  loop process takes SCHED_FIFO itself): :class:`NodeProcess` starts its processes at
+  :data:`NODE_NICENESS` and :func:`setup_test_domain` gives the test process (the probe: the
+  user, the hand, the recorder) the same, where the process may (root or RLIMIT_NICE; else a
+  warning, once). Other load on the machine (CI jobs, CPU hogs) runs at the ordinary 0, so a
+  loaded machine delays the graph by a scheduling slice, not by every other runnable task's
+  share: the timing the graph's guards assume (the DAQ watchdog's 50 ms, one sample of delay
+  in the haptic passivity check) holds. ``FIVEBAR_TEST_NICENESS`` overrides it (0: as the
+  caller).
 
 This module imports rclpy only inside the functions that need it.
 
@@ -34,8 +45,12 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 import warnings
+
+#: Niceness of the processes the tests start and of the test process (see the module docstring).
+NODE_NICENESS = -10
 
 DOMAIN_ID_MIN = 10
 DOMAIN_ID_MAX = 100
@@ -110,14 +125,68 @@ def setup_test_domain():
     Give this process its own ROS domain: set it in ``os.environ`` and return the id.
 
     Call before ``rclpy.init()``. Repeated calls return the same id. Child processes started by
-    :class:`NodeProcess` without an explicit ``env`` join this domain.
+    :class:`NodeProcess` without an explicit ``env`` join this domain. The process also takes
+    the graph's priority (:func:`prioritize_this_process`): it is the probe of the graph.
     """
     global _process_domain_id
     if _process_domain_id is None:
         _process_domain_id = allocate_domain_id()
+        prioritize_this_process()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(_process_domain_id)
     return _process_domain_id
+
+
+def graph_niceness():
+    """Return the niceness for the graph under test (``FIVEBAR_TEST_NICENESS`` or the default)."""
+    value = os.environ.get('FIVEBAR_TEST_NICENESS', '').strip()
+    if not value:
+        return NODE_NICENESS
+    try:
+        return max(-20, min(19, int(value)))
+    except ValueError:
+        raise ValueError(f'FIVEBAR_TEST_NICENESS must be an integer -20..19, got {value!r}')
+
+
+_nice_warned = False
+
+
+def may_set_niceness(niceness):
+    """
+    Return whether this process may give itself (or a child) ``niceness``; warn once if not.
+
+    Raising the niceness (lower priority) is always allowed; lowering it below the current one
+    needs root (CAP_SYS_NICE) or an RLIMIT_NICE soft limit of at least ``20 - niceness``.
+    """
+    global _nice_warned
+    import resource
+    if niceness >= os.getpriority(os.PRIO_PROCESS, 0) or os.geteuid() == 0:
+        return True
+    soft, _ = resource.getrlimit(resource.RLIMIT_NICE)
+    if soft == resource.RLIM_INFINITY or soft >= 20 - niceness:
+        return True
+    if not _nice_warned:
+        _nice_warned = True
+        warnings.warn(f'fivebar.testing: niceness {niceness} not permitted (not root, '
+                      f'RLIMIT_NICE {soft}): the graph under test runs at the ordinary priority '
+                      'and a loaded machine may starve it', RuntimeWarning, stacklevel=2)
+    return False
+
+
+def prioritize_this_process(niceness=None):
+    """
+    Give this process (its calling thread and the threads it starts later) ``niceness``.
+
+    Default :func:`graph_niceness`. Returns the niceness in effect afterwards.
+    """
+    niceness = graph_niceness() if niceness is None else int(niceness)
+    if niceness != os.getpriority(os.PRIO_PROCESS, 0) and may_set_niceness(niceness):
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        except OSError as error:
+            warnings.warn(f'fivebar.testing: niceness {niceness} not set: {error}',
+                          RuntimeWarning, stacklevel=2)
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def executable_path(package, executable):
@@ -220,8 +289,13 @@ class NodeProcess:
             command += ['--ros-args', '--params-file', self.params_path]
         return self.start_command(command, env=env)
 
-    def start_command(self, command, env=None):
-        """Start an arbitrary command (list of strings) the same way; return self."""
+    def start_command(self, command, env=None, niceness=None):
+        """
+        Start an arbitrary command (list of strings) the same way; return self.
+
+        ``niceness``: of the process and its children (default :func:`graph_niceness`; not
+        applied, with a warning, where this process may not).
+        """
         if self.process is not None:
             raise RuntimeError(f'{self.name}: already started')
         if env is None:
@@ -232,8 +306,16 @@ class NodeProcess:
         self.command = [str(part) for part in command]
         self.log_path = os.path.join(self._dir, 'output.log')
         self._log_file = open(self.log_path, 'wb')
+        niceness = graph_niceness() if niceness is None else int(niceness)
+        run = self.command
+        nice = shutil.which('nice')
+        if (nice and niceness != os.getpriority(os.PRIO_PROCESS, 0)
+                and may_set_niceness(niceness)):
+            # nice(1) sets it and execs the command: same pid, inherited by every child
+            # (no preexec_fn: this process has threads)
+            run = [nice, '-n', str(niceness - os.getpriority(os.PRIO_PROCESS, 0))] + run
         self.process = subprocess.Popen(
-            self.command, stdin=subprocess.DEVNULL, stdout=self._log_file,
+            run, stdin=subprocess.DEVNULL, stdout=self._log_file,
             stderr=subprocess.STDOUT, env=env, start_new_session=True)
         return self
 
@@ -382,6 +464,106 @@ def call_service(node, client, request, timeout=5.0):
         client.remove_pending_request(future)
         raise TimeoutError(f'service {client.srv_name} did not answer in {timeout:g} s')
     return future.result()
+
+
+class SpunClient:
+    """
+    An rclpy node in a context of its own, spun in a daemon thread; records the DAQ's topics.
+
+    Records ``/joint_states`` as ``(receive time, JointState)`` and ``/diagnostics`` (both
+    under :attr:`lock`). Subclasses add their publishers and clients in ``__init__`` after
+    ``super().__init__(name)`` and then call :meth:`start_spinning` (entities are not created
+    while the executor runs). :meth:`close` stops the thread, destroys the node, shuts the
+    context down and drops every rclpy object the instance holds.
+    """
+
+    def __init__(self, name):
+        """Create the node ``name`` in this process's test domain (not spun yet)."""
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        setup_test_domain()
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.lock = threading.Lock()
+        self.states = []  # (receive time, JointState)
+        self.diagnostics = []
+        self.node.create_subscription(JointState, '/joint_states', self._on_state, 100)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = None
+
+    def start_spinning(self):
+        """Start the spin thread (call once, after creating the subclass's entities)."""
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        """Spin until :meth:`close`."""
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def _on_state(self, msg):
+        """Record a joint state with its receive time."""
+        with self.lock:
+            self.states.append((time.monotonic(), msg))
+
+    def _on_diag(self, msg):
+        """Record a /diagnostics array."""
+        with self.lock:
+            self.diagnostics.append(msg)
+
+    def clear(self):
+        """Forget what was recorded."""
+        with self.lock:
+            self.states.clear()
+            self.diagnostics.clear()
+
+    def last(self):
+        """Return the newest joint state, or None."""
+        with self.lock:
+            return self.states[-1][1] if self.states else None
+
+    def count(self):
+        """Return how many joint states were recorded."""
+        with self.lock:
+            return len(self.states)
+
+    def since(self, t0):
+        """Return the ``(receive time, joint state)`` pairs received at or after ``t0``."""
+        with self.lock:
+            return [(t, msg) for t, msg in self.states if t >= t0]
+
+    def diagnostic_values(self, node_name):
+        """Return the key/values of the newest /diagnostics status naming ``node_name``."""
+        with self.lock:
+            arrays = list(self.diagnostics)
+        for array in reversed(arrays):
+            for status in array.status:
+                if node_name in status.name:
+                    return {kv.key: kv.value for kv in status.values}
+        return {}
+
+    def close(self):
+        """Stop spinning, destroy the node and its context, drop the rclpy objects."""
+        import gc
+        import rclpy
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        # collect the rclpy objects here: a later fork (flake8's process pool) must not
+        # garbage-collect DDS handles in the child
+        for name, value in list(vars(self).items()):
+            if type(value).__module__.startswith('rclpy'):
+                setattr(self, name, None)
+        gc.collect()
 
 
 @contextlib.contextmanager

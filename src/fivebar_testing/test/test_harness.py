@@ -204,6 +204,39 @@ def test_log_captures_stdout_and_stderr_and_wait_for_log_returns_early_on_exit()
         assert proc.stop() == 3  # already exited: just the status
 
 
+NICE_CHILD = ("import os, threading; print('nice', os.getpriority(os.PRIO_PROCESS, 0)); "
+              "t = threading.Thread(target=lambda: print('thread', "
+              "os.getpriority(os.PRIO_PROCESS, 0))); t.start(); t.join()")
+
+
+def test_the_graph_runs_at_the_test_niceness_and_the_test_process_too():
+    """A loaded machine must not starve the graph under test (see the harness docstring)."""
+    wanted = testing.graph_niceness()
+    assert wanted == testing.NODE_NICENESS == -10
+    assert testing.may_set_niceness(wanted)  # root or RLIMIT_NICE here
+    testing.setup_test_domain()
+    assert os.getpriority(os.PRIO_PROCESS, 0) == wanted
+    with testing.NodeProcess() as proc:
+        proc.start_command(python_child(NICE_CHILD))
+        assert testing.wait_for(lambda: not proc.alive(), timeout=30)
+        assert f'nice {wanted}\nthread {wanted}' in proc.log(), proc.log()
+    with testing.NodeProcess() as proc:  # an explicit niceness (lower priority: always allowed)
+        proc.start_command(python_child(NICE_CHILD), niceness=5)
+        assert testing.wait_for(lambda: not proc.alive(), timeout=30)
+        assert 'nice 5\nthread 5' in proc.log(), proc.log()
+        assert proc.command[0] == sys.executable  # the command as given (nice(1) execs it)
+
+
+def test_test_niceness_from_the_environment(monkeypatch):
+    monkeypatch.setenv('FIVEBAR_TEST_NICENESS', '0')
+    assert testing.graph_niceness() == 0
+    monkeypatch.setenv('FIVEBAR_TEST_NICENESS', '-40')
+    assert testing.graph_niceness() == -20
+    monkeypatch.setenv('FIVEBAR_TEST_NICENESS', 'high')
+    with pytest.raises(ValueError, match='FIVEBAR_TEST_NICENESS'):
+        testing.graph_niceness()
+
+
 def test_child_environment_defaults_to_the_process_test_domain():
     code = ("import os; print('domain', os.environ['ROS_DOMAIN_ID'], "
             "os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])")
