@@ -225,11 +225,13 @@ class Options:
     ``cutoff_hz``: zero-phase Butterworth low-pass (order ``order``) of positions and torques
     before differentiation (above the excitation band); ``stick_velocity`` (rad/s): a joint's
     row is dropped while |q̇| is below it (stick: the friction is then anything up to the
-    breakaway value); ``saturation``: a row is dropped while |effort| >= this fraction of
+    breakaway value), and the rows within ``stick_span`` / ``cutoff_hz`` s of such a row;
+    ``saturation``: a row is dropped while |effort| >= this fraction of
     ``torque_limit`` (N·m); ``holdout``: the last fraction of the session is kept out of the
     fit for validation; ``shifts``: candidates for how many samples after its stamp a recorded
     effort acts (0.5: a zero-order hold from the sample on, as the DAQ applies it; 1.5 with one
-    period of I/O delay), the one with the smallest residual is taken; ``min_duration`` (s),
+    period of I/O delay), the one with the smallest residual is taken and, with ``refine``,
+    refined in steps of 0.05 sample; ``min_duration`` (s),
     ``min_rows`` (per parameter), ``max_condition`` (of the column-scaled weighted regressor)
     and ``max_saturated`` (fraction of samples) are the refusal limits; ``horizon`` (s) the
     short-horizon prediction of the validation, ``free_run`` (s) the longest free run.
@@ -242,6 +244,8 @@ class Options:
     saturation: float = 0.98
     holdout: float = 0.25
     shifts: tuple = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
+    refine: bool = True
+    stick_span: float = 1.0
     min_duration: float = 10.0
     min_rows: int = 100
     max_condition: float = 100.0
@@ -450,7 +454,11 @@ def identify(rec: Recording, nominal: Optional[PlantParams] = None, geometry=Non
     # samples a sample's neighbours saturate are dropped too (the filter spreads them)
     sat_any = np.convolve(np.any(saturated, axis=1).astype(float),
                           np.ones(2 * int(math.ceil(0.5 / cutoff / dt)) + 1), 'same') > 0
-    moving = np.abs(qd) >= opt.stick_velocity
+    # rows near a stick (or a reversal) are dropped over the filter's span too: there the
+    # friction is not ±Coulomb, and the filtered torque carries that to the neighbours
+    span = np.ones(2 * int(math.ceil(opt.stick_span / cutoff / dt)) + 1)
+    moving = np.stack([np.convolve((np.abs(qd[:, j]) < opt.stick_velocity).astype(float),
+                                   span, 'same') == 0 for j in range(2)], 1)
     use = (train & clear & ~sat_any)[:, None] & moving  # (n, 2) per joint row
     if int(use.sum()) < opt.min_rows * p:
         _refuse(f'session too weak: {int(use.sum())} usable rows (moving faster than '
@@ -469,14 +477,27 @@ def identify(rec: Recording, nominal: Optional[PlantParams] = None, geometry=Non
     ys = y[rowmask]  # (rows, p)
     joint = np.nonzero(rowmask)[1]
     # the recorded effort through the same zero-phase filter, for each candidate delay
-    best = None
-    for shift in opt.shifts:
-        tau = _lowpass(_shifted(effort, shift), dt, cutoff, opt.order)[idx][rowmask]
-        theta, rank = _solve(ys, tau)
-        r = tau - ys @ theta
-        cost = float(r @ r)
-        if best is None or cost < best[0]:
-            best = (cost, shift, tau, theta, rank)
+    # (a grid, then refined to 0.05 sample: a tenth of a sample off moves the viscous
+    # friction by about 10 % at 200 Hz)
+    tried = {}
+
+    def fit(shift):
+        shift = round(float(shift), 4)
+        if shift not in tried:
+            tau = _lowpass(_shifted(effort, shift), dt, cutoff, opt.order)[idx][rowmask]
+            theta, rank = _solve(ys, tau)
+            r = tau - ys @ theta
+            tried[shift] = (float(r @ r), shift, tau, theta, rank)
+        return tried[shift]
+
+    best = min((fit(s) for s in opt.shifts), key=lambda item: item[0])
+    step = 0.05
+    if opt.refine and len(opt.shifts) > 1:
+        for _ in range(40):
+            around = min((fit(best[1] - step), fit(best[1] + step)), key=lambda item: item[0])
+            if around[0] >= best[0]:
+                break
+            best = around
     _, shift, tau, theta0, rank = best
     # weighted least squares: each joint's rows weighted by 1 / its residual std
     r0 = tau - ys @ theta0

@@ -80,7 +80,7 @@ def test_identifies_the_simulated_plant_within_tolerance(case):
     assert _mass_matrix_error(true, result.params) < 0.025
     assert all(s > 0.0 and math.isfinite(s) for _, s, _ in got.values())
     assert 1.0 < result.condition < 50.0
-    assert result.shift == 0.5  # effort k acts over [t_k, t_k+1]: half a sample
+    assert result.shift == pytest.approx(0.5, abs=0.051)  # effort k acts over [t_k, t_k+1]
     pred = result.validation['prediction']
     assert min(pred['vaf_percent']) > 99.5
     assert max(pred['rms_rad']) < 0.005
@@ -156,7 +156,7 @@ def test_a_delayed_effort_is_found_and_compensated():
     true, nominal, rec, reference = _identified('default flat')
     late = Recording(rec.t, rec.q, np.vstack([rec.effort[1:], rec.effort[-1:]]))
     result = identify(late, nominal)
-    assert result.shift == 1.5
+    assert result.shift == pytest.approx(1.5, abs=0.051)
     for name, (value, _, _) in reference.base().items():
         assert value == pytest.approx(reference.base()[name][0], rel=0.02,
                                       abs=0.02 * reference.base()['K2'][0]), name
@@ -176,7 +176,7 @@ def test_refuses_a_session_without_motion():
 
 def test_refuses_a_session_that_hardly_leaves_one_posture():
     """A stiff loop: the torque varies but the posture does not, the columns are collinear."""
-    rec = simulate_session(duration=12.0, kp=1.0, kd=0.02)
+    rec = simulate_session(duration=24.0, kp=1.0, kd=0.02)
     assert np.ptp(rec.q, axis=0).max() < 0.15
     with pytest.raises(IdentificationError, match=r'too weak \(no excitation\).*condition'):
         identify(rec)
