@@ -208,8 +208,8 @@ def main(argv=None):
     for key, label in (('free_run', 'free run'), ('prediction', 'prediction')):
         if key in val:
             v = val[key]
-            span = (f'{v["seconds"]:g} s' if key == 'free_run'
-                    else f'{v["horizon_s"]:g} s horizon')
+            span = (f'{v["seconds"]:g} s, within 0.05 rad for {v["within_0.05_rad_s"]:g} s'
+                    if key == 'free_run' else f'{v["horizon_s"]:g} s horizon')
             print(f'validation, {label} ({span}): VAF {v["vaf_percent"][0]:.2f} / '
                   f'{v["vaf_percent"][1]:.2f} %, RMS {v["rms_rad"][0]:.2e} / '
                   f'{v["rms_rad"][1]:.2e} rad (theta1 / theta2)')
