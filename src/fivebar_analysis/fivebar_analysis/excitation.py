@@ -63,10 +63,22 @@ def _check(cond, message):
 
 
 # --------------------------------------------------------------------------- signals
-def schroeder_phases(n: int) -> np.ndarray:
-    """Return Schroeder's phases −π k (k − 1) / n, k = 1..n (flat amplitude spectrum)."""
-    k = np.arange(1, n + 1, dtype=float)
-    return -math.pi * k * (k - 1.0) / n
+def schroeder_phases(n: int, bins=None, weights=None) -> np.ndarray:
+    """
+    Return Schroeder's phases of n lines.
+
+    Consecutive harmonics with a flat spectrum (the default): −π k (k − 1) / n, k = 1..n. For
+    lines on integer ``bins`` with amplitudes ``weights``, the general form
+    φ_n = −2π Σ_{l<n} (k_n − k_l) p_l (p_l the power share of line l): a sweep through the
+    lines in one period, which keeps the crest factor low for any grid.
+    """
+    if bins is None:
+        k = np.arange(1, n + 1, dtype=float)
+        return -math.pi * k * (k - 1.0) / n
+    k = np.asarray(bins, dtype=float)
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    p = w ** 2 / np.sum(w ** 2)
+    return np.array([-2.0 * math.pi * np.sum((k[i] - k[:i]) * p[:i]) for i in range(n)])
 
 
 def line_bins(f_min: float, f_max: float, period: float, lines: int) -> np.ndarray:
@@ -93,13 +105,47 @@ def line_bins(f_min: float, f_max: float, period: float, lines: int) -> np.ndarr
     return bins
 
 
+def lower_crest(bins, weights, phases, iterations=40, clip=0.85) -> np.ndarray:
+    """
+    Return phases of the lines (integer ``bins``, amplitudes ``weights``) with a lower crest.
+
+    Clipping iterations (as in van der Ouderaa's method): the period's signal is clipped at
+    ``clip`` × its peak and the lines take the phases of the clipped signal's spectrum; the
+    best phases seen are returned, so the result is never worse than ``phases``.
+    """
+    bins = np.asarray(bins, dtype=int)
+    w = np.asarray(weights, dtype=float)
+    n = 1 << int(math.ceil(math.log2(16 * (int(bins.max()) + 1))))
+
+    def signal(ph):
+        spec = np.zeros(n // 2 + 1, dtype=complex)
+        spec[bins] = w * np.exp(1j * (ph - math.pi / 2.0)) * (n / 2.0)
+        return np.fft.irfft(spec, n)
+
+    def crest(x):
+        return float(np.max(np.abs(x)) / np.sqrt(np.mean(x ** 2)))
+
+    best = np.asarray(phases, dtype=float).copy()
+    ph = best.copy()
+    best_crest = crest(signal(best))
+    for _ in range(iterations):
+        x = signal(ph)
+        limit = clip * np.max(np.abs(x))
+        ph = np.angle(np.fft.rfft(np.clip(x, -limit, limit))[bins]) + math.pi / 2.0
+        c = crest(signal(ph))
+        if c < best_crest:
+            best, best_crest = ph.copy(), c
+    return np.mod(best + math.pi, 2.0 * math.pi) - math.pi
+
+
 class Multisine:
     """
     A periodic sum of sines per joint: u_j(t) = Σ a sin(2π f t + φ), scaled to ``peak``.
 
     The two joints' lines interleave (joint 1 takes every other one of the 2·``lines`` bins,
     joint 2 the others), so their inputs are orthogonal over a period. ``phases``:
-    'schroeder' or 'random' (uniform, from ``seed``). The amplitude is equal on every line and
+    'schroeder' (the general form for any grid) or 'random' (uniform, from ``seed``), either
+    then lowered in crest factor by :func:`lower_crest`. The amplitude is equal on every line and
     set so that the peak over a finely sampled period is ``peak`` (N·m) per joint.
     """
 
@@ -123,13 +169,14 @@ class Multisine:
         self.tilt = float(tilt)
         self.weights = tuple((f / f_max) ** self.tilt for f in self.freqs)
         self.phases = []
-        for b in self.bins:
+        for b, w in zip(self.bins, self.weights):
             if phases == 'schroeder':
-                self.phases.append(schroeder_phases(len(b)))
+                self.phases.append(schroeder_phases(len(b), b, w))
             else:
                 self.phases.append(rng.uniform(-math.pi, math.pi, len(b)))
+            self.phases[-1] = lower_crest(b, w, self.phases[-1])
         self.amplitudes = []
-        fine = np.arange(0.0, self.period, 1.0 / (40.0 * f_max))
+        fine = np.arange(0.0, self.period, 1.0 / (200.0 * f_max))   # peak within 1e-4
         for j in range(2):
             unit = self._unit(j, fine)
             self.amplitudes.append(peak[j] / float(np.max(np.abs(unit))))
@@ -240,6 +287,7 @@ class Gains:
     kd: float
     ki: float = 0.0
     i_limit: float = 0.01  # largest integral torque (N·m)
+    deadband: float = 0.0  # no integration while |error| is below this (rad): no hunting
 
 
 #: The excitation phase: weak (closed-loop corner about 2.5 Hz on the thesis rig's ~8e-5 kg·m²)
@@ -248,11 +296,16 @@ class Gains:
 EXCITE_GAINS = Gains(kp=0.02, kd=0.002, ki=0.02, i_limit=0.01)
 #: Approach, return and rest: a little stiffer, the integral brings the device within a few
 #: mrad of home against Coulomb friction.
-HOLD_GAINS = Gains(kp=0.03, kd=0.002, ki=0.1, i_limit=0.02)
+HOLD_GAINS = Gains(kp=0.03, kd=0.002, ki=0.2, i_limit=0.02, deadband=0.002)
 
 
 class CenteringLaw:
-    """τ = kp (r − q) − kd q̇ + ki ∫(r − q) dt, the integral clamped to ±i_limit."""
+    """
+    τ = kp (r − q) − kd q̇ + ki ∫(r − q) dt, the integral clamped to ±i_limit.
+
+    The integral holds while |r − q| < deadband: with stiction the device then stops within
+    the band instead of hunting around the set point.
+    """
 
     def __init__(self, gains: Gains):
         """Start with a zero integral."""
@@ -264,7 +317,8 @@ class CenteringLaw:
         g = self.gains
         e = np.asarray(r, dtype=float) - np.asarray(q, dtype=float)
         if g.ki > 0.0 and dt > 0.0:
-            self.integral = np.clip(self.integral + g.ki * e * dt, -g.i_limit, g.i_limit)
+            grow = np.where(np.abs(e) > g.deadband, e, 0.0)
+            self.integral = np.clip(self.integral + g.ki * grow * dt, -g.i_limit, g.i_limit)
         return g.kp * e - g.kd * np.asarray(qd, dtype=float) + self.integral
 
 
@@ -314,7 +368,7 @@ class SessionConfig:
     rest_band: float = 0.003          # rad: at rest when the positions of rest_hold s stay
     rest_hold: float = 0.3            # within this band (encoder noise included)
     settle_timeout: float = 10.0
-    rest_timeout: float = 10.0
+    rest_timeout: float = 15.0
     release_time: float = 0.3
 
     @property
@@ -560,7 +614,8 @@ class ExcitationSession:
             self._window.clear()
         tau = self._law.update(self.set_point(t), q, qd, dt) + u
         if self.phase == 'rest':
-            if self._near_home(q) and self._still(t, qd):
+            still = self._still(t, qd)      # always: it keeps the window current
+            if still and self._near_home(q):
                 self._release_from = tau.copy()
                 event = self._enter('release', t, event='release')
                 self.at_home = True
