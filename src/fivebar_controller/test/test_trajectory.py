@@ -192,3 +192,95 @@ def test_sample_xy_is_sample_bit_for_bit():
         MinimumJerkTrajectory((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 0.0, 1.0).sample_xy(0.5)
     with pytest.raises(ValueError, match='finite'):
         traj.sample_xy(math.nan)
+
+
+# ---------------------------------------------------------------- the controller's min_jerk path,
+# its model feed-forward and the inertia scheduling (FiveBarController, issue #13 item 4)
+
+def _controller(**kwargs):
+    from fivebar_controller.controller import FiveBarController
+    from fivebar_controller.pid import PidConfig
+    from fivebar_kinematics.kinematics import FiveBarKinematics
+    pid = PidConfig(kp=0.05, ki=0.1, kd=0.003, derivative_on='error',
+                    anti_windup='conditional', max_gap=0.025, integral_limit=1000.0)
+    return FiveBarController(FiveBarKinematics(), pid, **kwargs)
+
+
+def test_min_jerk_target_set_before_the_first_sample_follows_a_path():
+    # The offline runs (and a node given a target before its first joint state) set the target
+    # first: the path must start at the first sample's posture, not fall back to a step.
+    c = _controller(approach='min_jerk', approach_speed=0.3)
+    assert c.set_target_point(rig.THESIS_STEP_TARGET)[0]
+    home = np.array(rig.HOME_ANGLES)
+    first = c.update(0.0, home)
+    np.testing.assert_allclose(first.desired, home, atol=1e-9)  # at the start of the path
+    assert np.max(np.abs(first.torque)) < 1e-3  # no step's torque
+    mid = c.update(0.2, home)
+    assert 0.05 < np.max(np.abs(mid.desired - home)) < 1.0  # on the way
+    late = c.update(10.0, home)
+    np.testing.assert_allclose(late.desired, c.target_joints, atol=1e-12)
+
+
+def test_inertia_scheduling_multiplies_the_pid_output_by_m_over_j0():
+    from fivebar_dynamics.plant import FiveBarPlant
+    q = np.array((2.2, 0.6))
+    plain = _controller()
+    scheduled = _controller(inertia_reference=1e-4)
+    for c in (plain, scheduled):
+        c.set_target_joints(q + (0.01, -0.02))
+    a, b = plain.update(0.0, q), scheduled.update(0.0, q)
+    m = FiveBarPlant().mass_matrix(q)
+    np.testing.assert_allclose(b.torque, m @ a.torque / 1e-4, rtol=1e-12)
+    assert not np.allclose(a.torque, b.torque)
+
+
+def test_feedforward_along_the_path_is_the_models_inverse_dynamics():
+    from fivebar_dynamics.plant import FiveBarPlant, PlantParams
+    from fivebar_kinematics.kinematics import FiveBarKinematics
+    kin = FiveBarKinematics()
+    home = np.array(rig.HOME_ANGLES)
+    torques = {}
+    for ff in (0.0, 1.0):
+        c = _controller(approach='min_jerk', approach_speed=0.3, feedforward=ff)
+        c.update(0.0, home)
+        c.set_target_point(rig.THESIS_STEP_TARGET)
+        torques[ff] = c.update(0.1, home)  # first sample of the path: a fresh PID either way
+    path = MinimumJerkTrajectory(kin.forward(home), rig.THESIS_STEP_TARGET, 0.0, 0.3)
+    t, h = 0.1, 1e-4
+    q = [kin.inverse(path.sample(t + k * h)[0]) for k in (-1, 0, 1)]
+    qdd = (q[2] - 2 * q[1] + q[0]) / h ** 2
+    qd = (q[2] - q[0]) / (2 * h)
+    p = PlantParams()
+    expected = (FiveBarPlant(p).mass_matrix(home) @ qdd + np.array(p.viscous_friction) * qd
+                + np.sign(qd) * np.array(p.coulomb_friction))
+    diff = torques[1.0].torque - torques[0.0].torque
+    # central difference over 1 ms in the controller: O(h²) of a jerk-limited path
+    np.testing.assert_allclose(diff, expected, rtol=1e-3, atol=1e-7)
+    assert np.all(np.abs(expected) > 1e-3)  # the test looks at a real torque
+
+
+def test_feedforward_at_rest_pushes_coulomb_along_the_error_beyond_two_counts():
+    q = np.array((2.2, 0.6))
+    count = 2 * math.pi / rig.COUNTS_PER_REV
+    for error, pushed in ((3 * count, True), (1 * count, False)):
+        with_ff = _controller(feedforward=1.0)
+        without = _controller()
+        for c in (with_ff, without):
+            c.set_target_joints(q + (error, -error))
+        diff = with_ff.update(0.0, q).torque - without.update(0.0, q).torque
+        expected = np.array((0.0015, -0.0015)) if pushed else np.zeros(2)
+        np.testing.assert_allclose(diff, expected, atol=1e-15)
+
+
+def test_scheduling_and_feedforward_are_off_by_default():
+    from fivebar_controller.controller import FiveBarController
+    from fivebar_controller.params import CONTROLLER_SPEC
+    from fivebar_kinematics.kinematics import FiveBarKinematics
+    assert CONTROLLER_SPEC['inertia_reference'].default == 0.0
+    assert CONTROLLER_SPEC['feedforward'].default == 0.0
+    c = FiveBarController(FiveBarKinematics())
+    assert c.inertia_reference == 0.0 and c.feedforward == 0.0
+    with pytest.raises(ValueError):
+        c.set_feedforward(1.5)
+    with pytest.raises(ValueError):
+        c.set_inertia_reference(-1.0)

@@ -1,0 +1,294 @@
+#!/usr/bin/env python3
+"""
+Bench: the tuned controller's thesis step, predicted (offline) vs achieved (the ROS graph).
+
+Starts fake_hardware_node and pid_controller_node (installed executables, a ROS domain of their
+own, LOCALHOST discovery, through ``fivebar_testing.harness``: a bench, not a package module),
+the controller with a params file (default ``src/fivebar_controller/config/tuned.yaml``, what
+``ros2 run fivebar_bringup tune`` writes), publishes the target on ``/fivebar/target`` until the
+controller shows it, records ``/fivebar/controller_state`` and prints the step metrics next to
+the offline prediction of the same settings (:func:`fivebar_analysis.offline.simulate_step`),
+with the date, the load average and the relative differences. ``--thesis`` runs the thesis'
+law (config/thesis_exact.yaml's settings) the same way, for the comparison table.
+
+Usage: ``python3 src/fivebar_analysis/bench/bench_tuning.py [--params FILE] [--duration S]
+[--thesis] [--csv FILE] [--figure FILE]`` (with the workspace built and sourced).
+``test_tune.py`` imports :func:`graph_run` and :func:`offline_run` from here.
+"""
+
+import argparse
+import datetime
+import math
+import os
+import sys
+import time
+
+from fivebar_analysis.offline import Run, simulate_step
+from fivebar_controller.pid import PidConfig
+from fivebar_dynamics.plant import PlantParams
+from fivebar_kinematics import rig
+from fivebar_testing import harness as testing
+import numpy as np
+import yaml
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+TUNED = os.path.normpath(os.path.join(HERE, '..', '..', 'fivebar_controller', 'config',
+                                      'tuned.yaml'))
+METRICS = (('settling_time_s', '2 % settling (s)'), ('overshoot_pct', 'overshoot (%)'),
+           ('ss_error_mm', 'steady-state error (mm)'), ('rise_time_s', 'rise (s)'),
+           ('peak_voltage_v', 'peak voltage (V)'))
+
+
+def load_params(path):
+    """Return the ``ros__parameters`` dict of a ``/**`` params file."""
+    with open(path, encoding='utf-8') as f:
+        doc = yaml.safe_load(f)
+    return dict(next(iter(doc.values()))['ros__parameters'])
+
+
+def thesis_params():
+    """Return the thesis' law as controller parameters (config/thesis_exact.yaml's values)."""
+    return {'kp': rig.THESIS_KP, 'ki': rig.THESIS_KI, 'kd': rig.THESIS_KD,
+            'derivative_on': 'error', 'derivative_filter_tau': 0.0, 'anti_windup': 'none',
+            'approach': 'step'}
+
+
+def _config_and_options(params):
+    """Return (PidConfig, FiveBarController options) of controller parameters."""
+    config = PidConfig(kp=params['kp'], ki=params['ki'], kd=params['kd'],
+                       derivative_on=params.get('derivative_on', 'measurement'),
+                       derivative_filter_tau=params.get('derivative_filter_tau', 0.0),
+                       anti_windup=params.get('anti_windup', 'conditional'),
+                       integral_limit=params.get('integral_limit', 1000.0),
+                       max_gap=params.get('max_gap', 0.025))
+    plant = {k[len('plant.'):]: (tuple(v) if isinstance(v, list) else v)
+             for k, v in params.items() if k.startswith('plant.')}
+    options = {'approach': params.get('approach', 'step'),
+               'approach_speed': params.get('approach_speed', 0.05),
+               'inertia_reference': params.get('inertia_reference', 0.0),
+               'feedforward': params.get('feedforward', 0.0),
+               'plant_params': PlantParams.from_dict(plant) if plant else None}
+    return config, options
+
+
+def offline_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, plant=None):
+    """Return the offline :class:`Run` of controller parameters (the prediction)."""
+    config, options = _config_and_options(params)
+    return simulate_step(config, target=target, duration=duration, plant_params=plant,
+                         controller_options=options, label='offline')
+
+
+def _stamp(msg):
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, timeout=60.0,
+              hardware=None, params_file=None):
+    """
+    Run one step through fake_hardware_node + pid_controller_node; return a :class:`Run`.
+
+    ``params``: the controller's parameters (a dict, e.g. :func:`load_params` of tuned.yaml);
+    ``params_file``: load this file into the controller instead (``--params-file``, as a
+    user would; ``params`` then only describe the run);
+    ``hardware``: fake_hardware_node's (default rate 200 Hz, torque limit 0.1 N·m). Records
+    ``/fivebar/controller_state`` for ``duration`` s of stamps from the first state showing the
+    target. Every process is stopped on the way out; RuntimeError with the logs when the graph
+    does not come up or the target is not taken.
+    """
+    from fivebar_kinematics.kinematics import FiveBarKinematics
+    from fivebar_msgs.msg import ControllerState
+    from geometry_msgs.msg import PointStamped
+    import rclpy
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+
+    domain = testing.setup_test_domain()
+    env = testing.ros_env(domain)
+    hw = {'rate_hz': rig.RATE_HZ, 'torque_limit': rig.TORQUE_LIMIT, **(hardware or {})}
+    ctrl = {'torque_limit': rig.TORQUE_LIMIT, **params}
+    procs = [testing.NodeProcess(), testing.NodeProcess()]
+    states = []
+    node = None
+    rclpy.init()
+    try:
+        procs[0].start('fivebar_daq', 'fake_hardware_node', params=hw, env=env)
+        if params_file is None:
+            procs[1].start('fivebar_controller', 'pid_controller_node', params=ctrl, env=env)
+        else:
+            procs[1].start('fivebar_controller', 'pid_controller_node', env=env,
+                           args=['--ros-args', '--params-file', os.path.abspath(params_file)])
+        node = rclpy.create_node('bench_tuning_graph_run')
+        node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
+                                 QoSProfile(depth=1000))
+        pub = node.create_publisher(PointStamped, '/fivebar/target', QoSProfile(
+            depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+            durability=QoSDurabilityPolicy.VOLATILE))
+
+        def logs():
+            return '\n'.join(f'--- {p.name}\n{p.log()[-3000:]}' for p in procs)
+
+        if not testing.spin_until(node, lambda: len(states) > 20, timeout, interval=0.01):
+            raise RuntimeError(f'the graph did not come up in {timeout:g} s\n{logs()}')
+        log(f'graph up (domain {domain}): {len(states)} controller states so far')
+
+        def first_with_target():
+            for i, m in enumerate(states):
+                if abs(m.target.x - target[0]) < 1e-9 and abs(m.target.y - target[1]) < 1e-9:
+                    return i
+            return None
+
+        msg = PointStamped()
+        msg.header.frame_id = 'fivebar_base'
+        msg.point.x, msg.point.y = float(target[0]), float(target[1])
+        deadline = time.monotonic() + 15.0
+        while first_with_target() is None and time.monotonic() < deadline:
+            pub.publish(msg)
+            testing.spin_until(node, lambda: first_with_target() is not None, 0.5,
+                               interval=0.01)
+        start = first_with_target()
+        if start is None:
+            raise RuntimeError(f'the controller never took the target\n{logs()}')
+        t0 = _stamp(states[start])
+        if not testing.spin_until(node, lambda: _stamp(states[-1]) - t0 >= duration,
+                                  duration * 3.0 + 10.0, interval=0.01):
+            raise RuntimeError(f'recording did not reach {duration:g} s\n{logs()}')
+        for proc in procs:
+            if not proc.alive():
+                raise RuntimeError(f'{proc.name} died during the run\n{logs()}')
+        pre = states[start - 1] if start > 0 else states[start]
+        recorded = [m for m in states[start:] if _stamp(m) - t0 <= duration + 1e-9]
+    finally:
+        for proc in reversed(procs):
+            proc.close()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    config, _ = _config_and_options(params)
+    t = np.array([_stamp(m) for m in recorded]) - t0
+
+    def pairs(get):
+        return np.array([get(m) for m in recorded], dtype=float)
+
+    run = Run(label='ROS graph', config=config, target=tuple(target),
+              start_angles=tuple(pre.measured),
+              desired_angles=tuple(FiveBarKinematics().inverse(target)), rate_hz=rig.RATE_HZ,
+              t=t, q=pairs(lambda m: m.measured), qd=pairs(lambda m: m.velocity),
+              desired=pairs(lambda m: m.desired), error=pairs(lambda m: m.error),
+              torque=pairs(lambda m: m.torque), voltage=pairs(lambda m: m.voltage),
+              saturated=np.array([list(m.saturated) for m in recorded], dtype=bool),
+              end_effector=pairs(lambda m: (m.end_effector.x, m.end_effector.y)),
+              cartesian_error=pairs(lambda m: (m.cartesian_error.x, m.cartesian_error.y)),
+              source='ros')
+    gaps = np.diff(t)
+    expected = int(round(duration * rig.RATE_HZ)) + 1
+    run.notes = {'messages': len(recorded), 'expected_messages': expected,
+                 'max_gap_s': float(gaps.max()) if gaps.size else math.nan}
+    return run
+
+
+def relative_difference(a, b):
+    """Return |a − b| / |a| (NaN when a is 0 or either is not finite)."""
+    if not (math.isfinite(a) and math.isfinite(b)) or a == 0.0:
+        return math.nan
+    return abs(a - b) / abs(a)
+
+
+def compare(params, label, duration, log=print, params_file=None):
+    """Run ``params`` offline and through the graph; return (offline, graph, rows)."""
+    offline = offline_run(params, duration=duration)
+    graph = graph_run(params, duration=duration, log=log, params_file=params_file)
+    a, b = offline.summary(), graph.summary()
+    rows = []
+    for key, name in METRICS:
+        rows.append((label, name, a[key], b[key], relative_difference(a[key], b[key])))
+    return offline, graph, rows
+
+
+def main(argv=None):
+    """Run the bench; return the exit code."""
+    parser = argparse.ArgumentParser(prog='bench_tuning', description=__doc__.splitlines()[1])
+    parser.add_argument('--params', default=TUNED, help='controller params file (default '
+                        'the tuned one)')
+    parser.add_argument('--duration', type=float, default=4.0, help='recorded span (s)')
+    parser.add_argument('--thesis', action='store_true', help="also run the thesis' law")
+    parser.add_argument('--csv', help='write the rows as CSV')
+    parser.add_argument('--figure', help='write the step responses as a PNG')
+    args = parser.parse_args(argv)
+    if not (math.isfinite(args.duration) and args.duration > 0.5):
+        print('bench_tuning: --duration must be more than 0.5 s', file=sys.stderr)
+        return 2
+    try:
+        tuned = load_params(args.params)
+    except (OSError, yaml.YAMLError, StopIteration, KeyError, TypeError) as exc:
+        print(f'bench_tuning: cannot read {args.params}: {exc}', file=sys.stderr)
+        return 2
+    load = os.getloadavg()
+    print(f'bench_tuning: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, '
+          f'load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}, {os.cpu_count()} CPUs, '
+          f'{args.duration:g} s per run')
+    runs = {}
+    rows = []
+    sets = [('tuned', tuned, args.params)]
+    if args.thesis:
+        sets.append(('thesis', thesis_params(), None))
+    for label, params, path in sets:
+        try:
+            offline, graph, r = compare(params, label, args.duration, params_file=path)
+        except RuntimeError as exc:
+            print(f'bench_tuning: the graph run failed: {str(exc).splitlines()[0]}',
+                  file=sys.stderr)
+            return 1
+        runs[label] = (offline, graph)
+        rows += r
+        print(f'{label}: {graph.notes["messages"]} controller states of '
+              f'{graph.notes["expected_messages"]}, largest stamp gap '
+              f'{1e3 * graph.notes["max_gap_s"]:.1f} ms')
+    print('| law | metric | predicted (offline) | achieved (graph) | difference |')
+    print('| --- | --- | --- | --- | --- |')
+    for label, name, a, b, rel in rows:
+        print(f'| {label} | {name} | {a:.3f} | {b:.3f} | '
+              f'{"n/a" if not math.isfinite(rel) else f"{100 * rel:.1f} %"} |')
+    if args.csv:
+        import csv
+        with open(args.csv, 'w', newline='', encoding='utf-8') as f:
+            w = csv.writer(f)
+            w.writerow(('law', 'metric', 'predicted', 'achieved', 'relative_difference'))
+            w.writerows(rows)
+        print(f'wrote {args.csv}')
+    if args.figure:
+        plot(runs, args.figure)
+        print(f'wrote {args.figure}')
+    return 0
+
+
+def plot(runs, path, dpi=90):
+    """Draw the end-effector distance to the target over time, offline and graph, per law."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    styles = {'tuned': 'tab:blue', 'thesis': 'tab:red'}
+    for label, (offline, graph) in runs.items():
+        for run, dash in ((offline, '-'), (graph, '--')):
+            err = 1e3 * np.hypot(run.cartesian_error[:, 0], run.cartesian_error[:, 1])
+            for ax in axes:
+                ax.plot(run.t, err, dash, color=styles.get(label, 'k'),
+                        label=f'{label}, {"offline" if run is offline else "ROS graph"}')
+    axes[0].set_ylabel('distance to the target (mm)')
+    axes[1].set_yscale('log')
+    axes[1].axhline(0.1, color='grey', lw=0.8)
+    axes[1].axhline(2.4, color='grey', lw=0.8, ls=':')
+    for ax in axes:
+        ax.set_xlabel('time since the target (s)')
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title('thesis step (0.04, 0.1931) → (0.04, 0.0731) m')
+    axes[1].set_title('log scale: 2 % band 2.4 mm (dotted), 0.1 mm (solid)')
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+if __name__ == '__main__':
+    sys.exit(main())
