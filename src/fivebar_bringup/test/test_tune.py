@@ -128,9 +128,13 @@ def test_the_tuned_file_meets_the_goals_through_the_ros_graph():
     assert abs(settle - predicted['settling_time_s']) <= \
         0.1 * predicted['settling_time_s'] + spacing, detail
     assert achieved['rise_time_s'] == pytest.approx(predicted['rise_time_s'], rel=0.1), detail
-    # overshoot and steady-state error are small numbers: within 10 % of the goal's bound
-    # (0.2 points of 2 %), and the resting error within the rest band's two encoder counts
-    assert abs(achieved['overshoot_pct'] - predicted['overshoot_pct']) <= 0.2, detail
+    # Overshoot and steady-state error are small numbers, compared absolutely. The overshoot
+    # (0.4 % of 120 mm, half a millimetre) within 15 % of the 2 % bound: the graph's plant runs
+    # on its own clock and an answer that misses a DAQ cycle adds a period of delay now and
+    # then, which the lock-step prediction does not (the thesis law's overshoot differs by
+    # about a point, 12 %, the same way: docs/tuning.md); the resting error within the rest
+    # band's two encoder counts.
+    assert abs(achieved['overshoot_pct'] - predicted['overshoot_pct']) <= 0.3, detail
     assert abs(achieved['ss_error_mm'] - predicted['ss_error_mm']) <= \
         _rest_band_mm(rig.THESIS_STEP_TARGET) + 1e-9, detail
     assert math.isfinite(achieved['peak_voltage_v'])
