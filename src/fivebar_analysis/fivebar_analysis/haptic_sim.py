@@ -47,7 +47,8 @@ class HandWall:
     """
     The wall of a run and where the hand starts.
 
-    Unit ``normal`` (into free space) and a ``point`` of its surface (m); the hand starts ``approach_distance`` (m) outside it, at rest; ``duration`` (s).
+    Unit ``normal`` (into free space) and a ``point`` of its surface (m); the hand starts
+    ``approach_distance`` (m) outside it, at rest; ``duration`` (s), the shortest run.
     """
 
     normal: tuple = (0.0, 1.0)
@@ -274,8 +275,9 @@ def judge(run, count=1.6e-5, torque_limit=rig.TORQUE_LIMIT, window=0.25, floor_c
     """
     Judge a :class:`ContactRun` in place and return it.
 
-    * no sustained oscillation: over the last ``window`` s the penetration, less its fit at
-      the push's frequency (a sinusoidal push moves the contact legitimately), varies by at
+    * no sustained oscillation: over the last ``window`` s the penetration, less its periodic
+      response to the push (fundamental and harmonics: a sinusoidal push moves the contact
+      legitimately, and bounces it near the contact's resonance), varies by at
       most ``floor_counts`` encoder counts (``count``: one count at the end-effector, m) or
       by at most half of what it varied in the first window after contact;
     * passivity: the actuators' work never exceeds the tolerance: 2·F_max·count (the
@@ -330,14 +332,25 @@ def _max_column(run):
     return 0.0985
 
 
+#: Harmonics of a periodic push fitted out of the penetration before judging oscillation.
+HARMONICS = 5
+
+
 def _forced_fit(t, y, hand):
-    """Least-squares fit of y by a constant (+ the push's sinusoid when it has one)."""
+    """
+    Least-squares fit of y by a constant (+ the push's periodic response when it has one).
+
+    A periodic push drives a periodic response: its fundamental and :data:`HARMONICS`
+    harmonics (a contact bounced by a push near its resonance is periodic, not sinusoidal);
+    what is left is motion the push did not drive (a self-excited oscillation).
+    """
     if t.size == 0:
         return y
     cols = [np.ones_like(t)]
     if hand.amplitude and hand.frequency:
-        w = 2.0 * math.pi * hand.frequency
-        cols += [np.sin(w * t), np.cos(w * t)]
+        for h in range(1, HARMONICS + 1):
+            w = 2.0 * math.pi * hand.frequency * h
+            cols += [np.sin(w * t), np.cos(w * t)]
     a = np.stack(cols, axis=1)
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
     return a @ coef

@@ -116,6 +116,16 @@ def main(argv=None):
                     if lo < worst:
                         worst, name, why = lo, hand.name, bad.reason if bad else ''
                 rows.append((rate, delay, layer, worst, name, why))
+    goals = ((200.0, 0, 300.0), (200.0, 1, 300.0), (1000.0, 0, 1000.0), (1000.0, 1, 1000.0))
+    for rate, delay, k in goals:
+        if rate not in [float(r) for r in args.rates.split(',')]:
+            continue
+        runs = [hs.run_contact(h, k, rate, True, wall=hs.HandWall(duration=args.duration),
+                               delay_samples=delay) for h in hands]
+        bad = [r for r in runs if not r.stable]
+        print(f'goal {k:g} N/m at {rate:g} Hz, delay {delay}, layer on: '
+              f'{len(runs) - len(bad)}/{len(runs)} hands stable'
+              + ''.join(f'\n    {hs.summary(r)}' for r in bad), flush=True)
     push = Hand(mass=0.05, push=1.0)
     run = hs.run_contact(push, 1000.0, 1000.0, True, wall=hs.HandWall(duration=args.duration),
                          delay_samples=1)
