@@ -68,11 +68,12 @@ joint-state sample of the record does not carry already)::
     5  derivative1, 6 derivative2   PID derivative state (rad/s)
     7  integral1 and integral2 as two float32 in one float64 (:func:`unpack_pair`)
     force mode (desired = measured; error, integral, derivative 0):
-    3  force_commanded_x and _y  commanded + haptic force (N), two float32 in one float64
-    4  passivity energy and damping   the passivity layer's observed energy (J) and this
+    3  force_commanded_x, 4 _y   commanded + haptic force (N)
+    5  force_rendered_x and _y   after the singularity fade and the torque limit (N), two
+                                 float32 in one float64
+    6  passivity energy and damping   the passivity layer's observed energy (J) and this
                                  cycle's damping (N·s/m), two float32
                                  (:mod:`fivebar_controller.passivity`)
-    5  force_rendered_x, 6 _y    after the singularity fade and the torque limit (N)
     7  penetration and activations    wall penetration (m) and the layer's activations per
                                  second, two float32
 
@@ -353,7 +354,7 @@ def decode_report(report: Sequence[float]) -> dict:
     Keys: mode, reason (text), saturated (2 bools), params_error, target_seq, torque,
     desired, derivative, integral (position and idle; the integral as float32), or torque,
     force_commanded, force_rendered, penetration, passivity_energy, passivity_damping,
-    passivity_activations (force; force_commanded, penetration and the passivity values as
+    passivity_activations (force; force_rendered, penetration and the passivity values as
     float32); pairs as tuples.
     """
     mode, reason, s1, s2, error, seq = unpack_status(report[0])
@@ -361,10 +362,10 @@ def decode_report(report: Sequence[float]) -> dict:
            'saturated': (s1, s2), 'params_error': error, 'target_seq': seq,
            'torque': (report[1], report[2])}
     if mode == 'force':
-        energy, damping = unpack_pair(report[4])
+        energy, damping = unpack_pair(report[6])
         depth, rate = unpack_pair(report[7])
-        out.update(force_commanded=unpack_pair(report[3]),
-                   force_rendered=(report[5], report[6]), penetration=depth,
+        out.update(force_commanded=(report[3], report[4]),
+                   force_rendered=unpack_pair(report[5]), penetration=depth,
                    passivity_energy=energy, passivity_damping=damping,
                    passivity_activations=rate)
     else:
@@ -568,10 +569,10 @@ class ControllerLaw:
         if mode == 'force':
             pack = self._pack
             layer = core.passivity
-            report[3] = pack(step.force_commanded_x, step.force_commanded_y)
-            report[4] = pack(layer.energy, layer.damping)
-            report[5] = step.force_rendered_x
-            report[6] = step.force_rendered_y
+            report[3] = step.force_commanded_x
+            report[4] = step.force_commanded_y
+            report[5] = pack(step.force_rendered_x, step.force_rendered_y)
+            report[6] = pack(layer.energy, layer.damping)
             report[7] = pack(step.penetration, layer.activations_per_second)
         else:
             report[3] = step.desired1

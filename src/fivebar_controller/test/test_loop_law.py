@@ -247,9 +247,9 @@ def test_law_gives_the_torques_of_update_over_targets_gains_and_modes():
     reports, steps = run_both(law, ref, params, data[2000:3000])
     for r, s in zip(reports, steps):
         assert r['mode'] == s.mode == 'force'
-        # commanded force and penetration travel as float32 (beside the passivity values)
-        assert r['force_commanded'] == pytest.approx(s.force_commanded, rel=1e-6, abs=1e-30)
-        assert r['force_rendered'] == s.force_rendered
+        # rendered force and penetration travel as float32 (beside the passivity values)
+        assert r['force_commanded'] == s.force_commanded
+        assert r['force_rendered'] == pytest.approx(s.force_rendered, rel=1e-6, abs=1e-30)
         assert r['penetration'] == pytest.approx(s.penetration, rel=1e-6, abs=1e-30)
     assert any(r['penetration'] > 0.0 for r in reports)
     assert law.param_errors == 0, law.param_error
