@@ -69,7 +69,8 @@ import numpy as np
 
 from .hardware import HardwareError, HardwareInterface
 from .shm import Counters, Mailbox
-from .sim_hardware import DEFAULT_DEVICE_PREFIX, SimulatedHardwareConfig
+from .sim_hardware import (DEFAULT_DEVICE_PREFIX, faulted_travel, faulted_volts,
+                           SimulatedHardwareConfig)
 
 #: Slots of the client's mailboxes.
 OUTPUT_SLOTS = ('volts0', 'volts1', 'enable')
@@ -766,6 +767,8 @@ class SimDeviceHardware(HardwareInterface):
         for j, (q, origin) in enumerate(((st[ST['q0']], self._origin[0]),
                                          (st[ST['q1']], self._origin[1]))):
             travel = q - origin
+            if cfg.faulty:
+                travel = faulted_travel(cfg, j, travel)  # the wiring faults (sim_hardware)
             if cfg.quantize:
                 travel = quantize(travel, res)
             out[j] = self._start + travel
@@ -779,6 +782,8 @@ class SimDeviceHardware(HardwareInterface):
 
     def _write_volts(self, volts: np.ndarray) -> None:
         self._check_writable('writing the motor voltages')
+        if self.config.faulty:
+            volts = faulted_volts(self.config, volts)  # the wiring faults (sim_hardware)
         self._seam.outputs.write((float(volts[0]), float(volts[1])), start=0)
 
     def _write_enable(self, on: bool) -> None:

@@ -32,6 +32,15 @@ this class, the plant inside the process that drives it, so it dies with it. ``'
 instead (the loop and the node keep naming one factory), the client of a device process of its
 own that holds the plant, the held outputs, the enable line and the hardware watchdog
 (``hardware_watchdog_timeout``), and outlives its client like the real DAQ.
+
+Wiring faults (parameters ``fault.*``, fields ``fault_*``; all off by default), simulated
+between the node's view and the plant so that commissioning can be tested: an encoder that
+counts backwards (``fault_encoder_sign``), the two outputs reaching each other's amplifier
+(``fault_swap_outputs``), a dead encoder (``fault_dead_encoder``: no counts), a dead amplifier
+(``fault_dead_amplifier``: no torque) and a motor wired backwards (``fault_motor_reversed``).
+The node still reports the torque it wrote (what it believes it applied), as on the rig.
+:func:`faulted_volts` and :func:`faulted_travel` are the two transforms (the device process's
+client applies the same ones).
 """
 
 from collections import deque
@@ -50,7 +59,8 @@ from fivebar_kinematics.params import geometry_from, HARDWARE_SPEC
 import numpy as np
 
 from .hardware import HardwareError, HardwareInterface
-from .params import ENCODER_SPEC, LOOP_SPEC, SIM_CONFIG_SPEC, SIM_DEVICE_SPEC, validate_fields
+from .params import (ENCODER_SPEC, FAULT_SPEC, LOOP_SPEC, SIM_CONFIG_SPEC, SIM_DEVICE_SPEC,
+                     validate_fields)
 
 #: The node process's default device name (sim_device_name empty): one device per node.
 DEFAULT_DEVICE_PREFIX = 'fivebar_simdev_'
@@ -80,6 +90,11 @@ _FIELDS = {
     'device_timeout': SIM_DEVICE_SPEC['sim_device_timeout'],
     'device_rate_hz': SIM_DEVICE_SPEC['sim_device_rate_hz'],
     'hardware_watchdog_timeout': SIM_DEVICE_SPEC['hardware_watchdog_timeout'],
+    'fault_encoder_sign': FAULT_SPEC['fault.encoder_sign'],
+    'fault_swap_outputs': FAULT_SPEC['fault.swap_outputs'],
+    'fault_dead_encoder': FAULT_SPEC['fault.dead_encoder'],
+    'fault_dead_amplifier': FAULT_SPEC['fault.dead_amplifier'],
+    'fault_motor_reversed': FAULT_SPEC['fault.motor_reversed'],
 }
 _D = {name: param.default for name, param in _FIELDS.items()}
 
@@ -111,6 +126,9 @@ class SimulatedHardwareConfig:
     name ('' : one per process that builds the backend); device_timeout (s): the device exits
     when no client has been connected for this long; device_rate_hz: its step rate;
     hardware_watchdog_timeout (s, 0 off): the device's emulated hardware watchdog.
+    fault_encoder_sign (±1 per joint), fault_swap_outputs, fault_dead_encoder (-1 none, or
+    the joint), fault_dead_amplifier (-1 none, or the motor), fault_motor_reversed (per motor):
+    simulated wiring faults (module text).
     """
 
     rate_hz: float = _D['rate_hz']
@@ -131,6 +149,11 @@ class SimulatedHardwareConfig:
     device_timeout: float = _D['device_timeout']
     device_rate_hz: float = _D['device_rate_hz']
     hardware_watchdog_timeout: float = _D['hardware_watchdog_timeout']
+    fault_encoder_sign: Tuple[int, int] = _D['fault_encoder_sign']
+    fault_swap_outputs: bool = _D['fault_swap_outputs']
+    fault_dead_encoder: int = _D['fault_dead_encoder']
+    fault_dead_amplifier: int = _D['fault_dead_amplifier']
+    fault_motor_reversed: Tuple[bool, bool] = _D['fault_motor_reversed']
     plant: PlantParams = field(default_factory=PlantParams)
     geometry: FiveBarGeometry = field(default_factory=FiveBarGeometry)
 
@@ -149,6 +172,13 @@ class SimulatedHardwareConfig:
         if self.device == 'process' and self.clock != 'realtime':
             raise ValueError("SimulatedHardwareConfig.clock must be 'realtime' with device "
                              "'process' (the device runs the plant on its own clock)")
+
+    @property
+    def faulty(self) -> bool:
+        """Return True when any simulated wiring fault is on."""
+        return (self.fault_encoder_sign != (1, 1) or self.fault_swap_outputs
+                or self.fault_dead_encoder >= 0 or self.fault_dead_amplifier >= 0
+                or any(self.fault_motor_reversed))
 
     @property
     def period(self) -> float:
@@ -207,7 +237,39 @@ class SimulatedHardwareConfig:
                                 or f'{DEFAULT_DEVICE_PREFIX}{os.getpid()}'),
                    device_timeout=values['sim_device_timeout'],
                    device_rate_hz=values['sim_device_rate_hz'],
-                   hardware_watchdog_timeout=values['hardware_watchdog_timeout'])
+                   hardware_watchdog_timeout=values['hardware_watchdog_timeout'],
+                   **{name: values.get(param.name, param.default)
+                      for name, param in _FIELDS.items() if name.startswith('fault_')})
+
+
+def faulted_volts(config: SimulatedHardwareConfig, volts) -> Tuple[float, float]:
+    """
+    Return the voltages the two amplifiers get for the node's ``volts`` (channel 0, 1).
+
+    With no fault that is ``volts``; ``fault_swap_outputs`` exchanges them, a dead amplifier
+    gets 0 V and a motor wired backwards the opposite voltage (its torque acts the other way).
+    """
+    v0, v1 = float(volts[0]), float(volts[1])
+    if config.fault_swap_outputs:
+        v0, v1 = v1, v0
+    out = [v0, v1]
+    for k in range(2):
+        if config.fault_dead_amplifier == k:
+            out[k] = 0.0
+        elif config.fault_motor_reversed[k]:
+            out[k] = -out[k]
+    return out[0], out[1]
+
+
+def faulted_travel(config: SimulatedHardwareConfig, joint: int, travel: float) -> float:
+    """
+    Return what encoder ``joint`` counts (rad from its start) when the joint moved ``travel``.
+
+    A dead encoder counts nothing; one that counts backwards gives ``-travel``.
+    """
+    if config.fault_dead_encoder == joint:
+        return 0.0
+    return travel * config.fault_encoder_sign[joint]
 
 
 def _merged_config(config, overrides) -> 'SimulatedHardwareConfig':
@@ -355,8 +417,11 @@ class SimulatedHardware(HardwareInterface):
         out = np.empty(2)
         res = cfg.resolution
         noise = cfg.position_noise
+        faulty = cfg.faulty
         for j in range(2):
             travel = q[j] - self._origin[j]
+            if faulty:
+                travel = faulted_travel(cfg, j, travel)
             if cfg.quantize:
                 travel = quantize(travel, res)
             out[j] = start + travel
@@ -365,7 +430,10 @@ class SimulatedHardware(HardwareInterface):
         return out
 
     def _write_volts(self, volts: np.ndarray) -> None:
-        self._volts = (float(volts[0]), float(volts[1]))
+        if self.config.faulty:
+            self._volts = faulted_volts(self.config, volts)
+        else:
+            self._volts = (float(volts[0]), float(volts[1]))
 
     def _write_enable(self, on: bool) -> None:
         self._amp_enabled = bool(on)
