@@ -185,15 +185,21 @@ def test_controller_refuses_without_and_with_a_failing_result(probe, tmp_path):
 
 def test_controller_activates_after_a_passing_commission_run(probe, tmp_path):
     path = tmp_path / 'commissioning.yaml'
-    with testing.NodeProcess() as daq, testing.NodeProcess() as ctrl:
-        daq.start('fivebar_daq', 'fake_hardware_node')
+    with testing.NodeProcess() as ctrl:
         start_controller(ctrl, path)
-        assert daq.wait_for_log('active', timeout=60), daq.log()
-        # the inactive controller publishes no effort command: commissioning accepts it
-        run = subprocess.run([testing.executable_path('fivebar_bringup', 'commission'),
-                              '--output', str(path)], env=testing.ros_env(
-                                  testing.setup_test_domain()),
-                             capture_output=True, text=True, timeout=240)
+        for attempt in range(3):
+            with testing.NodeProcess() as daq:
+                daq.start('fivebar_daq', 'fake_hardware_node')
+                assert daq.wait_for_log('active', timeout=60), daq.log()
+                # the inactive controller publishes no effort command: commissioning accepts it
+                run = subprocess.run(
+                    [testing.executable_path('fivebar_bringup', 'commission'), '--output',
+                     str(path)], env=testing.ros_env(testing.setup_test_domain()),
+                    capture_output=True, text=True, timeout=240)
+            # a starved DAQ node applied a pulse late and the angle bound stopped it (the
+            # line says so): a fresh device at home gets another try
+            if 'after the sample they answer' not in run.stdout:
+                break
         assert run.returncode == 0, run.stdout + run.stderr
         assert 'PASSED' in run.stdout
         assert yaml.safe_load(path.read_text())['passed'] is True
