@@ -92,14 +92,17 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
     user would; ``params`` then only describe the run);
     ``hardware``: fake_hardware_node's (default rate 200 Hz, torque limit 0.1 N·m). Records
     ``/fivebar/controller_state`` for ``duration`` s of stamps from the first state showing the
-    target. Every process is stopped on the way out; RuntimeError with the logs when the graph
-    does not come up or the target is not taken.
+    target, and ``/joint_states``' efforts: ``notes['not_applied']`` counts the samples after
+    the target whose applied torque was zero on both joints (the DAQ's command watchdog zeroed
+    a late controller's output: a disturbed run). Every process is stopped on the way out;
+    RuntimeError with the logs when the graph does not come up or the target is not taken.
     """
     from fivebar_kinematics.kinematics import FiveBarKinematics
     from fivebar_msgs.msg import ControllerState
     from geometry_msgs.msg import PointStamped
     import rclpy
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+    from sensor_msgs.msg import JointState
 
     domain = testing.setup_test_domain()
     env = testing.ros_env(domain)
@@ -107,6 +110,7 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
     ctrl = {'torque_limit': rig.TORQUE_LIMIT, **params}
     procs = [testing.NodeProcess(), testing.NodeProcess()]
     states = []
+    efforts = []  # (stamp, effort1, effort2) of /joint_states: the torques the DAQ applied
     node = None
     rclpy.init()
     try:
@@ -119,6 +123,10 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
         node = rclpy.create_node('bench_tuning_graph_run')
         node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
                                  QoSProfile(depth=1000))
+        node.create_subscription(
+            JointState, '/joint_states',
+            lambda m: efforts.append((_stamp(m), *tuple(m.effort)[:2])) if len(m.effort) >= 2
+            else None, QoSProfile(depth=1000))
         pub = node.create_publisher(PointStamped, '/fivebar/target', QoSProfile(
             depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.VOLATILE))
@@ -180,8 +188,17 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
               source='ros')
     gaps = np.diff(t)
     expected = int(round(duration * rig.RATE_HZ)) + 1
+    # from the second period on: the sample at t0 carries the answer to the last sample
+    # before the target (zero torque, no target yet)
+    applied = [(s, e1, e2) for s, e1, e2 in efforts
+               if 1.5 / rig.RATE_HZ <= s - t0 <= duration]
     run.notes = {'messages': len(recorded), 'expected_messages': expected,
-                 'max_gap_s': float(gaps.max()) if gaps.size else math.nan}
+                 'max_gap_s': float(gaps.max()) if gaps.size else math.nan,
+                 'joint_states': len(applied),
+                 # samples whose applied torque was exactly zero on both joints: the DAQ's
+                 # command watchdog (command_timeout) zeroed the output, the controller's
+                 # answers were late (a starved process), not the tuned law
+                 'not_applied': sum(1 for _, e1, e2 in applied if e1 == 0.0 and e2 == 0.0)}
     return run
 
 
@@ -241,7 +258,8 @@ def main(argv=None):
         rows += r
         print(f'{label}: {graph.notes["messages"]} controller states of '
               f'{graph.notes["expected_messages"]}, largest stamp gap '
-              f'{1e3 * graph.notes["max_gap_s"]:.1f} ms')
+              f'{1e3 * graph.notes["max_gap_s"]:.1f} ms; {graph.notes["not_applied"]} of '
+              f'{graph.notes["joint_states"]} joint states with the output not applied')
     print('| law | metric | predicted (offline) | achieved (graph) | difference |')
     print('| --- | --- | --- | --- | --- |')
     for label, name, a, b, rel in rows:
