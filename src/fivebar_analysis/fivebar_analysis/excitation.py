@@ -544,8 +544,13 @@ class ExcitationSession:
                 self._rest_since = None
                 self._window.clear()
 
-    def step(self, t: float, q, qd) -> Command:
-        """Advance to the sample (t, q, q̇) and return the command (torque clamped)."""
+    def step(self, t: float, q, qd, scale: float = 1.0) -> Command:
+        """
+        Advance to the sample (t, q, q̇) and return the command (torque clamped).
+
+        ``scale`` (0..1) multiplies the excitation: the caller fades it out while its feedback
+        is late (a loaded machine), so the weak centering loop only has to hold the device.
+        """
         c = self.config
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
@@ -599,7 +604,7 @@ class ExcitationSession:
             env = envelope(s, c.duration, c.ramp)
             if self._abort_at is not None:
                 env *= max(0.0, 1.0 - (t - self._abort_at) / c.abort_ramp)
-            u = env * self.signal(s)
+            u = env * min(1.0, max(0.0, float(scale))) * self.signal(s)
             self.excite_elapsed = min(s, c.duration)
             done = s >= c.duration or (self._abort_at is not None
                                        and t - self._abort_at >= c.abort_ramp)

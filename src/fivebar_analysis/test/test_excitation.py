@@ -92,6 +92,7 @@ def test_chirp_sweeps_opposite_ways():
     t = np.arange(0.0, 10.0, 1.0 / 4000.0)
     u = sig(t)
     # zero crossings per second early and late: joint 1 speeds up, joint 2 slows down
+
     def rate(x):
         return np.count_nonzero(np.diff(np.signbit(x))) / 2.0 / 1.0
     early, late = slice(0, 4000), slice(-4000, None)

@@ -42,16 +42,29 @@ import numpy as np
 
 #: Seconds to wait for the device (rig parameters, joint states) before refusing.
 WAIT = 10.0
-#: A joint state older than this (s, its stamp against the clock), or none for this long,
-#: stops the session: the feedback through DDS is too late to be stable.
-STALE = 0.15
+#: No fresh joint state (one younger than LATE) for this long (s) stops the session. A
+#: shorter stall pauses it: zero torque (the device coasts), the excitation fades out, and it
+#: resumes when samples come fresh again.
+STALE = 5.0
+#: The DAQ's command_timeout above this (s) is warned about: it holds a stale torque that long.
+HOLD_WARN = 0.02
+#: A joint state older than this (s, its stamp against the clock) is answered with zero
+#: torque (the device coasts) and fades the excitation out: the feedback is too late to act on.
+LATE = 0.06
+#: The excitation fades out over FADE_OUT s while samples are older than FADE_AGE s, and back
+#: in over FADE_IN s once they are fresh again.
+#: No sample for HOLD s: the command goes to zero until the next one (the device coasts).
+HOLD = 0.015
+FADE_AGE = 0.025
+FADE_OUT = 0.05
+FADE_IN = 0.5
 #: Before starting: the 90th percentile of the sample age over START_WINDOW s must stay below
 #: this (s). The centering loop tolerates about 40 ms of feedback delay (offline check).
 MAX_START_AGE = 0.06
 START_WINDOW = 0.5
 #: A command larger than this (N·m) answered by zero applied torque for NOT_APPLIED s: halt.
 APPLIED_EPS = 1e-3
-NOT_APPLIED = 0.2
+NOT_APPLIED = 0.5
 #: Exit codes.
 OK, ERROR, REFUSED, STOPPED = 0, 1, 2, 3
 
@@ -106,7 +119,8 @@ def parse_args(argv):
     p.add_argument('--wait', type=float, default=WAIT,
                    help='seconds to wait for the device (default 10)')
     p.add_argument('--stale', type=float, default=STALE,
-                   help=f'stop when a joint state is older than this (s, default {STALE:g})')
+                   help=f'stop when no fresh joint state came for this long (s, default '
+                        f'{STALE:g})')
     args = p.parse_args(argv)
     if not math.isfinite(args.duration) or args.duration <= 0:
         p.error(f'--duration must be > 0, got {args.duration:g}')
@@ -164,6 +178,12 @@ class Exciter:
         self.halt_reason = ''
         self.age = 0.0
         self.answered = 0
+        self.t_prev = None
+        self.scale = 1.0
+        self.faded = 0.0            # s of samples with the excitation fading (late feedback)
+        self.late = 0               # samples answered with zero torque (too late)
+        self.held = 0               # zero commands sent for want of a sample
+        self.last_fresh = None
         self.ages = collections.deque()
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -235,10 +255,17 @@ class Exciter:
             self.publish(np.zeros(2))
             return
         t = stamp
-        if self.age > self.args.stale:
-            self.halt(f'{self.js_topic} arrive {1e3 * self.age:.0f} ms late (limit '
-                      f'{1e3 * self.args.stale:.0f} ms): the feedback is too late to be '
-                      'stable (machine overloaded?)')
+        dt = 0.0 if self.t_prev is None else max(0.0, t - self.t_prev)
+        self.t_prev = t
+        if self.age > FADE_AGE:
+            self.scale = max(0.0, self.scale - dt / FADE_OUT)
+            self.faded += dt
+        else:
+            self.scale = min(1.0, self.scale + dt / FADE_IN)
+        if self.age <= LATE:
+            self.last_fresh = now
+        else:
+            self.late += 1
         # The torque commanded before this sample should be applied in it.
         if float(np.max(np.abs(self.last_command))) > APPLIED_EPS and \
                 float(np.max(np.abs(applied))) < 1e-9:
@@ -248,8 +275,9 @@ class Exciter:
                           'enable low)')
         else:
             self.unapplied_since = None
-        cmd = self.session.step(t, q, qd)
-        torque = cmd.torque if not self.halt_reason else np.zeros(2)
+        cmd = self.session.step(t, q, qd, self.scale)
+        late = self.age > LATE
+        torque = cmd.torque if not (self.halt_reason or late) else np.zeros(2)
         self.answered += 1
         if self.answered % self.args.command_every == 0 or self.halt_reason:
             self.publish(torque)
@@ -290,6 +318,8 @@ class Exciter:
              f'{s.peak_torque[1]:.4f} N·m (bound {s.bound:.4f}), range used theta1 '
              f'{used[0]:.3f} rad, theta2 {used[1]:.3f} rad, sample age p90 '
              f'{1e3 * self.age_p90():.0f} ms'
+             + (f', excitation faded {self.faded:.1f} s for late samples' if self.faded > 0.05
+                else '')
              + (f' [{event}]' if event else ''))
 
     def age_p90(self):
@@ -352,6 +382,25 @@ def _refuse(text):
     return REFUSED
 
 
+def _command_timeout(node, executor, hardware_node):
+    """Return the hardware node's command_timeout (s), or None if it does not answer."""
+    try:
+        from rclpy.parameter_client import AsyncParameterClient
+        client = AsyncParameterClient(node, hardware_node)
+        if not client.wait_for_services(timeout_sec=2.0):
+            return None
+        future = client.get_parameters(['command_timeout'])
+        deadline = time.monotonic() + 2.0
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if not future.done() or future.result() is None:
+            return None
+        value = future.result().values[0]
+        return float(value.double_value) if value.type == 3 else None
+    except Exception:   # noqa: B902  (a warning only: the session does not depend on it)
+        return None
+
+
 def _run(node, args, output, stop, executor_cls):
     from sensor_msgs.msg import JointState
 
@@ -375,15 +424,13 @@ def _run(node, args, output, stop, executor_cls):
         return _refuse(f'{js_topic} has {len(sources)} publishers '
                        f'({", ".join(sorted(i.node_name for i in sources))}): excite drives '
                        'one device, stop the others')
-    others = exc.other_controllers(effort_topic)
-    if others:
-        return _refuse(f'{effort_topic} already has a publisher ({", ".join(others)}): '
-                       'stop the controller first')
     # Diagnostics come every diagnostics_period: wait for one to know the e-stop state;
     # meanwhile the sample age shows whether the feedback can be fast enough.
     t_wait = exc.first_js + 1.0 + START_WINDOW
     _spin_until(executor, lambda: exc.hardware_state and time.monotonic() > t_wait, 2.0,
                 stop)
+    # a loaded machine: give the stream the --wait time to come fresh
+    _spin_until(executor, lambda: exc.age_p90() <= MAX_START_AGE, args.wait, stop)
     age90 = exc.age_p90()
     if age90 > MAX_START_AGE:
         return _refuse(f'{js_topic} arrive {1e3 * age90:.0f} ms late (90th percentile over '
@@ -393,6 +440,22 @@ def _run(node, args, output, stop, executor_cls):
         return _refuse('e-stop latched on the hardware node: release it (fivebar/reset) first')
     if exc.hardware_state and exc.hardware_state != 'active':
         return _refuse(f'the hardware node is {exc.hardware_state}, not active')
+    others = exc.other_controllers(effort_topic)
+    # a publisher's node name comes with the graph information a moment after its endpoint
+    _spin_until(executor, lambda: not any('_UNKNOWN_' in n
+                                          for n in exc.other_controllers(effort_topic)),
+                5.0, stop)
+    others = others and exc.other_controllers(effort_topic)
+    if others:
+        return _refuse(f'{effort_topic} already has a publisher ({", ".join(others)}): '
+                       'stop the controller first')
+    timeout = _command_timeout(node, executor, exc.rig_node)
+    if timeout is not None and timeout > HOLD_WARN:
+        a = config.excitation_share * config.torque_bound / 8e-5
+        _say(f'warning: {exc.rig_node} runs with command_timeout {timeout:g} s: when the '
+             f'feedback stalls it holds the last torque that long (up to '
+             f'{0.5 * a * timeout ** 2:.2f} rad of motion on the thesis rig); '
+             f'{HOLD_WARN:g} s or less is recommended for excitation')
     guard = config.guard_reason(exc.q, np.zeros(2), ex.FiveBarKinematics(config.geometry),
                                 exc.q)
     if guard:
@@ -434,7 +497,7 @@ def _run(node, args, output, stop, executor_cls):
         _spin_until(executor, lambda: exc.samples > primed and exc.age_p90() < 0.03, 5.0,
                     stop, poll)
         exc.session = session
-        exc.last_js = time.monotonic()
+        exc.last_js = exc.last_fresh = time.monotonic()
         _say(f'recording to {sink.path}; {config.kind} {config.f_min:g}-{config.f_max:g} Hz, '
              f'{config.duration:g} s, torque bound {config.torque_bound:.4f} N·m '
              f'({100 * config.torque_fraction:g} % of {config.torque_limit:g}), centre '
@@ -444,7 +507,7 @@ def _run(node, args, output, stop, executor_cls):
         next_report = time.monotonic() + 1.0
         interrupted = False
         while not exc.session.finished:
-            executor.spin_once(timeout_sec=0.02)
+            executor.spin_once(timeout_sec=0.005)
             poll()
             now = time.monotonic()
             if stop.is_set() and not interrupted:
@@ -453,9 +516,19 @@ def _run(node, args, output, stop, executor_cls):
                 _say(f'{stop.name}: stopping the excitation, returning home')
             if exc.estop and not exc.halt_reason:
                 exc.halt('e-stop latched')
-            if now - exc.last_js > args.stale:
+            if now - exc.last_js > HOLD and float(np.max(np.abs(exc.last_command))) > 0.0:
+                # no sample to answer: the DAQ would hold the last torque until its command
+                # timeout (50 ms: enough to throw the light mechanism 0.5 rad), so zero it
+                exc.publish(np.zeros(2))
+                exc.held += 1
+            fresh = exc.last_fresh if exc.last_fresh is not None else exc.last_js
+            if now - fresh > args.stale:
                 if not exc.halt_reason:
-                    exc.halt(f'{js_topic} stale ({now - exc.last_js:.2f} s without a sample)')
+                    what = (f'{now - exc.last_js:.2f} s without a sample'
+                            if now - exc.last_js > args.stale else
+                            f'samples {1e3 * exc.age:.0f} ms late for {now - fresh:.2f} s')
+                    exc.halt(f'{js_topic} stale ({what}; the feedback needs them within '
+                             f'{1e3 * LATE:.0f} ms: machine overloaded?)')
                 if now - exc.last_js > config.rest_timeout:
                     break
             if now >= deadline:
@@ -464,6 +537,10 @@ def _run(node, args, output, stop, executor_cls):
             if now >= next_report:
                 exc.report()
                 next_report = now + 1.0
+                others = exc.other_controllers(effort_topic)
+                if others and not exc.halt_reason:
+                    exc.halt(f'another publisher of {effort_topic} appeared '
+                             f'({", ".join(others)})')
         exc.publish(np.zeros(2))
         # a few more samples: the device at rest, the zero command applied
         t_end = time.monotonic() + 0.2
@@ -476,6 +553,9 @@ def _run(node, args, output, stop, executor_cls):
             exc.halt_reason = f'e-stop latched ({exc.halt_reason})'
         outcome = exc.session.summary()
         outcome['halt_reason'] = exc.halt_reason
+        outcome['late_samples'] = exc.late
+        outcome['zeroed_for_no_sample'] = exc.held
+        outcome['faded_s'] = round(exc.faded, 3)
         outcome['finished'] = exc.session.finished
         s = exc.session
         if exc.halt_reason or s.reason:
