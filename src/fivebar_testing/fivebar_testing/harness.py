@@ -18,9 +18,14 @@ Test harness for the fivebar node tests (every package uses it).
   user, the hand, the recorder) the same, where the process may (root or RLIMIT_NICE; else a
   warning, once). Other load on the machine (CI jobs, CPU hogs) runs at the ordinary 0, so a
   loaded machine delays the graph by a scheduling slice, not by every other runnable task's
-  share: the timing the graph's guards assume (the DAQ watchdog's 50 ms, one sample of delay
-  in the haptic passivity check) holds. ``FIVEBAR_TEST_NICENESS`` overrides it (0: as the
-  caller).
+  share. The control path (:data:`CONTROL_EXECUTABLES`: the DAQ nodes, the controllers, the
+  haptic loop) runs at SCHED_RR :data:`GRAPH_RT_PRIORITY`, below the loop's SCHED_FIFO 50,
+  where permitted: niceness alone did not hold the 200 Hz split graph at load 9 (its 50 ms
+  DAQ watchdog tripped every few seconds and a wall rendered with several samples of delay
+  instead of the one its passivity check assumes threw the device out; at SCHED_RR 10: no trip
+  in 20 s at load 9-11). The kernel's RT throttling (95 % per period) bounds what they can
+  take. ``FIVEBAR_TEST_NICENESS`` and ``FIVEBAR_TEST_RT_PRIORITY`` override them (0: as the
+  caller, no real-time class).
 
 This module imports rclpy only inside the functions that need it.
 
@@ -51,6 +56,11 @@ import warnings
 
 #: Niceness of the processes the tests start and of the test process (see the module docstring).
 NODE_NICENESS = -10
+#: SCHED_RR priority of the control path's processes (below the DAQ loop's SCHED_FIFO 50).
+GRAPH_RT_PRIORITY = 10
+#: The executables on the control path: they run at GRAPH_RT_PRIORITY.
+CONTROL_EXECUTABLES = frozenset({'fake_hardware_node', 'daq_node', 'pid_controller_node',
+                                 'force_controller_node', 'haptic_loop_node'})
 
 DOMAIN_ID_MIN = 10
 DOMAIN_ID_MAX = 100
@@ -146,6 +156,28 @@ def graph_niceness():
         return max(-20, min(19, int(value)))
     except ValueError:
         raise ValueError(f'FIVEBAR_TEST_NICENESS must be an integer -20..19, got {value!r}')
+
+
+def graph_rt_priority():
+    """Return the control path's SCHED_RR priority (``FIVEBAR_TEST_RT_PRIORITY``; 0: none)."""
+    value = os.environ.get('FIVEBAR_TEST_RT_PRIORITY', '').strip()
+    if not value:
+        return GRAPH_RT_PRIORITY
+    try:
+        return max(0, min(49, int(value)))
+    except ValueError:
+        raise ValueError(f'FIVEBAR_TEST_RT_PRIORITY must be an integer 0..49, got {value!r}')
+
+
+def may_set_rt_priority(priority):
+    """Return whether a child of this process may run at SCHED_RR ``priority`` (no warning)."""
+    import resource
+    if priority <= 0 or not hasattr(os, 'SCHED_RR'):
+        return False
+    if os.geteuid() == 0:
+        return True
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return soft == resource.RLIM_INFINITY or soft >= priority
 
 
 _nice_warned = False
@@ -287,14 +319,16 @@ class NodeProcess:
         if params is not None:
             self.params_path = write_params_file(params, os.path.join(self._dir, 'params.yaml'))
             command += ['--ros-args', '--params-file', self.params_path]
-        return self.start_command(command, env=env)
+        rt = graph_rt_priority() if executable in CONTROL_EXECUTABLES else 0
+        return self.start_command(command, env=env, rt_priority=rt)
 
-    def start_command(self, command, env=None, niceness=None):
+    def start_command(self, command, env=None, niceness=None, rt_priority=0):
         """
         Start an arbitrary command (list of strings) the same way; return self.
 
         ``niceness``: of the process and its children (default :func:`graph_niceness`; not
-        applied, with a warning, where this process may not).
+        applied, with a warning, where this process may not). ``rt_priority`` > 0: run it at
+        SCHED_RR of that priority instead, where permitted (else at ``niceness``).
         """
         if self.process is not None:
             raise RuntimeError(f'{self.name}: already started')
@@ -309,7 +343,11 @@ class NodeProcess:
         niceness = graph_niceness() if niceness is None else int(niceness)
         run = self.command
         nice = shutil.which('nice')
-        if (nice and niceness != os.getpriority(os.PRIO_PROCESS, 0)
+        chrt = shutil.which('chrt')
+        if chrt and may_set_rt_priority(rt_priority):
+            # chrt(1) sets the class and execs the command: same pid, inherited by children
+            run = [chrt, '--rr', str(int(rt_priority))] + run
+        elif (nice and niceness != os.getpriority(os.PRIO_PROCESS, 0)
                 and may_set_niceness(niceness)):
             # nice(1) sets it and execs the command: same pid, inherited by every child
             # (no preexec_fn: this process has threads)

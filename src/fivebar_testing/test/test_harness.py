@@ -227,6 +227,25 @@ def test_the_graph_runs_at_the_test_niceness_and_the_test_process_too():
         assert proc.command[0] == sys.executable  # the command as given (nice(1) execs it)
 
 
+RT_CHILD = ("import os; print('policy', os.sched_getscheduler(0), "
+            "os.sched_getparam(0).sched_priority)")
+
+
+def test_the_control_path_runs_at_sched_rr_below_the_loop():
+    assert {'fake_hardware_node', 'pid_controller_node', 'force_controller_node',
+            'haptic_loop_node', 'daq_node'} == testing.CONTROL_EXECUTABLES
+    assert 0 < testing.graph_rt_priority() == testing.GRAPH_RT_PRIORITY < 50  # the loop: 50
+    assert testing.may_set_rt_priority(testing.GRAPH_RT_PRIORITY)  # root here
+    with testing.NodeProcess() as proc:
+        proc.start_command(python_child(RT_CHILD), rt_priority=testing.GRAPH_RT_PRIORITY)
+        assert testing.wait_for(lambda: not proc.alive(), timeout=30)
+        assert f'policy {os.SCHED_RR} {testing.GRAPH_RT_PRIORITY}' in proc.log(), proc.log()
+    with testing.NodeProcess() as proc:  # any other command: the ordinary class
+        proc.start_command(python_child(RT_CHILD))
+        assert testing.wait_for(lambda: not proc.alive(), timeout=30)
+        assert f'policy {os.SCHED_OTHER} 0' in proc.log(), proc.log()
+
+
 def test_test_niceness_from_the_environment(monkeypatch):
     monkeypatch.setenv('FIVEBAR_TEST_NICENESS', '0')
     assert testing.graph_niceness() == 0
@@ -235,6 +254,8 @@ def test_test_niceness_from_the_environment(monkeypatch):
     monkeypatch.setenv('FIVEBAR_TEST_NICENESS', 'high')
     with pytest.raises(ValueError, match='FIVEBAR_TEST_NICENESS'):
         testing.graph_niceness()
+    monkeypatch.setenv('FIVEBAR_TEST_RT_PRIORITY', '0')
+    assert testing.graph_rt_priority() == 0 and not testing.may_set_rt_priority(0)
 
 
 def test_child_environment_defaults_to_the_process_test_domain():
