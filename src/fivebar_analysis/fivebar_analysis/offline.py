@@ -168,7 +168,7 @@ def simulate_step(pid_config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DU
                   daq_torque_limit=rig.TORQUE_LIMIT,
                   velocity_cutoff_hz=DEFAULT_VELOCITY_CUTOFF_HZ, io_delay=0,
                   position_noise=0.0, quantize=True, geometry=None,
-                  start_angles=rig.HOME_ANGLES):
+                  start_angles=rig.HOME_ANGLES, controller_options=None):
     """
     Simulate a step to ``target`` (m) from ``start_angles`` (rad) and return a :class:`Run`.
 
@@ -184,6 +184,8 @@ def simulate_step(pid_config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DU
     study's ROS-transport bench sets the node to the same value). ``command_delay`` is 1 (the ROS
     graph) or 0 (the thesis' script), see the module docstring. ``io_delay`` (periods),
     ``position_noise`` (rad) and ``quantize`` are passed to the simulated hardware.
+    ``controller_options``: further keyword arguments of :class:`FiveBarController` (e.g.
+    ``{'approach': 'min_jerk', 'approach_speed': 0.3}``), default none.
 
     Raises ValueError for an unreachable target or bad settings (nothing is simulated then).
     """
@@ -200,7 +202,8 @@ def simulate_step(pid_config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DU
     kinematics = FiveBarKinematics(geometry)
     config = pid_config if pid_config is not None else PidConfig.thesis()
     config.validate(2)
-    controller = FiveBarController(kinematics, config, torque_limit=torque_limit)
+    controller = FiveBarController(kinematics, config, torque_limit=torque_limit,
+                                   **(controller_options or {}))
     ok, why = controller.set_target_point(tuple(target))
     if not ok:
         raise ValueError(f'target {tuple(target)} rejected: {why}')

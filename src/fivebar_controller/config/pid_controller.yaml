@@ -23,9 +23,13 @@
     switch_time: 0.1  # torque cross-fade time when the mode changes [s] range [0, 10]
     approach: step  # how a Cartesian target is reached (step: the thesis; min_jerk: straight path with a speed limit) one of step, min_jerk
     approach_speed: 0.05  # peak end-effector speed of the min_jerk approach [m/s] range [0.001, 1]
+    inertia_reference: 0.0  # inertia scheduling of the position PID: its output is multiplied by M(q)/inertia_reference (M: the plant.* mass matrix at the measured posture), so the gains act as on a joint of this inertia everywhere; 0: off (the thesis) [kg·m²] range [0, 0.01]
+    feedforward: 0.0  # model feed-forward of the position mode along a min_jerk path (share of M(q)·q̈_d + viscous·q̇_d + Coulomb·sign(q̇_d) of the plant.* model added to the PID; 0: off, the thesis) range [0, 1]
     max_state_age: 0.1  # joint states older than this get zero torque (and the integral is held); no joint state for this long while active: warned and reported in /diagnostics [s] range [0.001, 1]
     force_command_timeout: 0.5  # a force command (/fivebar/force_command) older than this renders zero force; re-send it to keep it (a mode switch also zeroes it) [s] range [0.01, 10]
     autostart: true  # walk the lifecycle to active at start (false: configure and activate through the lifecycle services) (read at start only)
+    require_commissioning: false  # refuse to activate unless the commissioning result commissioning_file says passed (ros2 run fivebar_bringup commission); false: waived (the simulated sessions; rig.launch.py sets true); checked on activate
+    commissioning_file: ~/.ros/fivebar/commissioning.yaml  # the commissioning result file (YAML) the gate reads; ~ and $VARS expanded
     spring.enabled: false  # Cartesian spring-damper to spring.anchor on/off
     spring.anchor: [0.04, 0.16]  # spring anchor point [x, y] (fivebar_base) [m] range [-2, 2]
     spring.stiffness: 3.0  # spring stiffness [N/m] range [0, 10000]
@@ -47,6 +51,9 @@
     passivity.delay_samples: 1  # periods of delay the passivity check assumes (1 across processes, 0 in-process) range [0, 10]
     passivity.velocity_cutoff_hz: 20.0  # velocity filter cutoff the check assumes (the DAQ's velocity_filter_cutoff_hz, whose range this is) [Hz] range [0.1, 1000]
     passivity.wall_depth: 0.03  # band behind a wall over which its damping is taken [m] range [0, 0.5]
+    passivity.layer: false  # time-domain passivity layer (observer + variable damping, docs/stability.md) on/off; on: stiffness beyond the passivity bound up to passivity.max_stiffness is accepted and rendered with passivity control
+    passivity.max_stiffness: 3000.0  # with the layer on: the stiffest effect accepted (further capped by the device: the torque-limited force over 10 encoder counts) [N/m] range [0, 10000]
+    passivity.max_damping: 20.0  # with the layer on: the passivity controller's largest damping (further capped by the device's mass, loop rate and delay) [N·s/m] range [0, 100]
     plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) [kg] range [0.0001, 5] (read at start only)
     plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) [m] range [0, 1] (read at start only)
     plant.link_inertia: [1.4e-05, 9.6e-06, 9.6e-06, 1.4e-05]  # link inertia about the centre of mass (links 1..4) [kg·m²] range [0, 0.1] (read at start only)

@@ -66,13 +66,15 @@ import math
 
 import numpy as np
 
+from fivebar_dynamics.plant import FiveBarPlant, PlantParams
 from fivebar_kinematics.kinematics import CHAIN_FIELDS, FiveBarKinematics
 from fivebar_kinematics.params import geometry_from, HARDWARE_SPEC
 from fivebar_kinematics.rig import TORQUE_LIMIT, torque_to_volts, VOLTAGE_LIMIT, VOLTS_PER_NM
 
 from .force import COLLINEAR_REASON, ForceController, law_reason, unassembled_reason
 from .haptics import HapticScene
-from .params import APPROACHES, CONTROLLER_SPEC, MODES
+from .params import APPROACHES, CONTROLLER_SPEC, MODES, plant_values
+from .passivity import PassivityLayer
 from .pid import JointPid, PidConfig
 from .trajectory import MinimumJerkTrajectory
 
@@ -80,6 +82,11 @@ __all__ = ['APPLIED_THRESHOLD', 'APPROACHES', 'ControlStep', 'FiveBarController'
            'StepBuffer']
 
 _NAN = math.nan
+#: Half-width (s) of the central difference of the path's joint acceleration (feed-forward).
+_FF_STEP = 1e-3
+#: At rest the feed-forward pushes the model's Coulomb friction along an error beyond this
+#: (rad, two encoder counts): the PID's integral then only supplies breakaway − Coulomb.
+_REST_BAND = 2.0 * 2.0 * math.pi / 39000.0
 _NAN2 = (math.nan, math.nan)
 _isfinite = math.isfinite
 #: The spec's defaults of the controller's settings (the one place they are written).
@@ -283,9 +290,15 @@ class FiveBarController:
                  switch_time=_DEFAULT['switch_time'],
                  singularity_policy=_DEFAULT['singularity_policy'], mode=_DEFAULT['mode'],
                  volts_per_nm=VOLTS_PER_NM, voltage_limit=VOLTAGE_LIMIT,
-                 force_command_timeout=_DEFAULT['force_command_timeout']):
+                 force_command_timeout=_DEFAULT['force_command_timeout'],
+                 inertia_reference=_DEFAULT['inertia_reference'], plant_params=None,
+                 feedforward=_DEFAULT['feedforward']):
         """
         Build the controller; see the module docstring for the meaning of each argument.
+
+        ``inertia_reference`` (kg·m², 0: off) and ``plant_params`` (the device model,
+        ``PlantParams``, default the plant defaults): :meth:`set_inertia_reference`;
+        ``feedforward`` (0..1): :meth:`set_feedforward`.
 
         ``torque_limit`` (N·m) bounds every output in every mode; it may not exceed what the
         ``voltage_limit`` (V) clamp lets through at ``volts_per_nm`` (V/(N·m)). Every setting
@@ -305,9 +318,17 @@ class FiveBarController:
         self.force = ForceController(kinematics, torque_limit=self.torque_limit,
                                      singularity_policy=singularity_policy)
         self.scene = HapticScene()
+        #: the time-domain passivity layer of the force mode (off until HapticSetup.apply)
+        self.passivity = PassivityLayer(enabled=False)
         self.set_approach(approach, approach_speed)
         self.switch_time = _setting('switch_time', switch_time)
         self.force_command_timeout = _setting('force_command_timeout', force_command_timeout)
+        self._plant_params = plant_params if plant_params is not None else PlantParams()
+        self._inertia_model = None
+        self.inertia_reference = 0.0
+        self.set_inertia_reference(inertia_reference)
+        self.feedforward = 0.0
+        self.set_feedforward(feedforward)
         self._mode = _setting('mode', mode)
         self._point = kinematics.point
         self._inverse = _PointInverse(kinematics)
@@ -316,6 +337,8 @@ class FiveBarController:
         self._target_joints = None  # (θ1, θ2) floats
         self._target_point = None  # (x, y) floats
         self._trajectory = None
+        # a min_jerk target set before any sample: its path starts at the first sample
+        self._path_pending = False
         self._force1 = self._force2 = 0.0
         self._force_t0 = None  # sample time of the first cycle that saw the force command
         self._forget()
@@ -343,7 +366,11 @@ class FiveBarController:
                    switch_time=values['switch_time'],
                    singularity_policy=values['singularity_policy'], mode=values['mode'],
                    volts_per_nm=values['volts_per_nm'], voltage_limit=values['voltage_limit'],
-                   force_command_timeout=values['force_command_timeout'])
+                   force_command_timeout=values['force_command_timeout'],
+                   inertia_reference=values.get('inertia_reference', 0.0),
+                   feedforward=values.get('feedforward', 0.0),
+                   plant_params=PlantParams.from_dict(plant_values(values))
+                   if 'plant.link_mass' in values else None)
 
     # ------------------------------------------------------------------ configuration
     def set_torque_limit(self, value):
@@ -366,6 +393,36 @@ class FiveBarController:
         approach = _setting('approach', approach)
         self.approach_speed = _setting('approach_speed', speed)
         self.approach = approach
+
+    def set_inertia_reference(self, value):
+        """
+        Set the position PID's inertia scheduling (kg·m², 0: off); ValueError if invalid.
+
+        When on, the PID's output u (clamped to the torque limit) becomes
+        τ = M(q)·u / inertia_reference, M(q) the device model's mass matrix at the measured
+        posture, clamped again per joint: the loop then has the dynamics of a decoupled joint
+        of inertia ``inertia_reference`` at every posture (exactly, for the model's inertia),
+        which is what ``fivebar_analysis.tuning`` tunes the gains for.
+        """
+        value = _setting('inertia_reference', value)
+        if value > 0.0 and self._inertia_model is None:
+            self._inertia_model = FiveBarPlant(self._plant_params, self.kinematics.geometry)
+        self.inertia_reference = value
+
+    def set_feedforward(self, value):
+        """
+        Set the position mode's model feed-forward share (0..1, 0: off); ValueError if invalid.
+
+        Along a min_jerk path the torque gets ``value``·(M(q)·q̈_d + b·q̇_d + f_c·sign(q̇_d))
+        of the device model (q̇_d, q̈_d: the path's joint velocity and acceleration, the latter
+        by central differences of the path's inverse kinematics over 1 ms; b, f_c: the
+        model's viscous and Coulomb friction; no Coulomb term below its stick velocity), added
+        after the PID (and its inertia scheduling) and clamped with it. Nothing at rest.
+        """
+        value = _setting('feedforward', value)
+        if value > 0.0 and self._inertia_model is None:
+            self._inertia_model = FiveBarPlant(self._plant_params, self.kinematics.geometry)
+        self.feedforward = value
 
     def set_switch_time(self, value):
         """Set the cross-fade time of a mode switch (s); ValueError and no change if invalid."""
@@ -396,9 +453,11 @@ class FiveBarController:
         self._blending = True
         self._blend_from1, self._blend_from2 = self._last_torque1, self._last_torque2
         self._blend_t0 = None  # set by the next update, at its sample time
+        self.passivity.reset()  # the port's energy counts from the switch
         if mode == 'position':
             self.pid.reset()
             self._trajectory = None
+            self._path_pending = False
 
     # ------------------------------------------------------------------ targets
     @property
@@ -419,6 +478,7 @@ class FiveBarController:
         self._target_joints = tuple(np.array(motor_angles, dtype=float).reshape(2).tolist())
         self._target_point = res.position
         self._trajectory = None
+        self._path_pending = False
         return True, ''
 
     def set_target_point(self, point):
@@ -435,6 +495,7 @@ class FiveBarController:
         self._target_joints = tuple(np.array(res.motor_angles, dtype=float).tolist())
         self._target_point = point
         self._trajectory = None
+        self._path_pending = self.approach == 'min_jerk' and self._last_q1 is None
         if self.approach == 'min_jerk' and self._last_q1 is not None:
             start = self.kinematics.forward(np.array((self._last_q1, self._last_q2)))
             if np.all(np.isfinite(start)):
@@ -447,6 +508,7 @@ class FiveBarController:
         self._target_joints = None
         self._target_point = None
         self._trajectory = None
+        self._path_pending = False
 
     def reset(self):
         """
@@ -458,6 +520,7 @@ class FiveBarController:
         self._force1 = self._force2 = 0.0
         self._force_t0 = None
         self.pid.reset()
+        self.passivity.reset()
         self._forget()
 
     def set_force_command(self, force):
@@ -505,6 +568,8 @@ class FiveBarController:
         """
         self._last_torque1 = self._last_torque2 = 0.0
         self.pid.restart()
+        self.passivity.forget_position()  # no force, no motion observed across the gap
+        self.passivity.not_applied()
         step.mode = self._mode
         step.held = False
         step.torque1 = step.torque2 = 0.0
@@ -664,6 +729,12 @@ class FiveBarController:
     def _position_into(self, step, t, q1, q2, has_v, v1, v2, held):
         d1, d2 = self._target_joints
         dv1 = dv2 = None
+        ff1 = ff2 = 0.0
+        if self._path_pending:  # a min_jerk target set before the first sample: plan it now
+            self._path_pending = False
+            self._trajectory = MinimumJerkTrajectory(
+                (step.end_effector_x, step.end_effector_y), self._target_point, t,
+                self.approach_speed)
         trajectory = self._trajectory
         if trajectory is not None:
             px, py, vx, vy = trajectory.sample_xy(t)
@@ -678,6 +749,8 @@ class FiveBarController:
                     b = (j00 * vy - j10 * vx) / det
                     if _isfinite(a) and _isfinite(b):
                         dv1, dv2 = a, b
+                if dv1 is not None and self.feedforward > 0.0:
+                    ff1, ff2 = self._feedforward(trajectory, t, q1, q2, d1, d2, dv1, dv2)
             if t >= trajectory.end_time:
                 self._trajectory = None
         out = self._pid_out
@@ -685,6 +758,20 @@ class FiveBarController:
             self.pid.update_into(out, d1, d2, q1, q2, t, v1, v2, dv1, dv2, held)
         else:
             self.pid.update_into(out, d1, d2, q1, q2, t, None, None, dv1, dv2, held)
+        tau1, tau2 = out.torque1, out.torque2
+        if self.feedforward > 0.0 and dv1 is None:  # at rest: Coulomb along the error
+            ff1, ff2 = self._rest_feedforward(out.error1, out.error2)
+        reference = self.inertia_reference
+        if reference > 0.0 or ff1 != 0.0 or ff2 != 0.0:
+            u1, u2 = tau1 + ff1, tau2 + ff2
+            if reference > 0.0:  # inertia scheduling: τ = M(q)·u / J_ref (+ ff), clamped
+                m = self._inertia_model.mass_matrix((q1, q2))
+                u1 = (m[0, 0] * tau1 + m[0, 1] * tau2) / reference + ff1
+                u2 = (m[1, 0] * tau1 + m[1, 1] * tau2) / reference + ff2
+            limit = self.torque_limit
+            tau1, tau2 = _clip(u1, limit), _clip(u2, limit)
+            out.saturated1 = out.saturated1 or tau1 != u1
+            out.saturated2 = out.saturated2 or tau2 != u2
         step.desired1 = d1
         step.desired2 = d2
         step.error1 = out.error1
@@ -699,7 +786,38 @@ class FiveBarController:
         step.held = held
         step._reason = _HELD if held else ''
         step._lazy = 0
-        return out.torque1, out.torque2
+        return tau1, tau2
+
+    def _feedforward(self, trajectory, t, q1, q2, d1, d2, dv1, dv2):
+        """Return the model feed-forward torques along the path (:meth:`set_feedforward`)."""
+        h = _FF_STEP
+        ahead = self._inverse(*trajectory.sample_xy(t + h)[:2])
+        behind = self._inverse(*trajectory.sample_xy(t - h)[:2])
+        if ahead is None or behind is None:
+            return 0.0, 0.0
+        a1 = (ahead[0] - 2.0 * d1 + behind[0]) / (h * h)
+        a2 = (ahead[1] - 2.0 * d2 + behind[1]) / (h * h)
+        m = self._inertia_model.mass_matrix((q1, q2))
+        p = self._plant_params
+        ff1 = m[0, 0] * a1 + m[0, 1] * a2 + p.viscous_friction[0] * dv1
+        ff2 = m[1, 0] * a1 + m[1, 1] * a2 + p.viscous_friction[1] * dv2
+        band = p.stick_velocity
+        if abs(dv1) > band:
+            ff1 += math.copysign(p.coulomb_friction[0], dv1)
+        if abs(dv2) > band:
+            ff2 += math.copysign(p.coulomb_friction[1], dv2)
+        gain = self.feedforward
+        if not (_isfinite(ff1) and _isfinite(ff2)):
+            return 0.0, 0.0
+        return gain * ff1, gain * ff2
+
+    def _rest_feedforward(self, e1, e2):
+        """Return the model's Coulomb friction along the error, beyond _REST_BAND (at rest)."""
+        p = self._plant_params
+        gain = self.feedforward
+        ff1 = gain * math.copysign(p.coulomb_friction[0], e1) if abs(e1) > _REST_BAND else 0.0
+        ff2 = gain * math.copysign(p.coulomb_friction[1], e2) if abs(e2) > _REST_BAND else 0.0
+        return ff1, ff2
 
     def _force_into(self, step, t, q1, q2, has_v, v1, v2, x, y, jac, measures):
         if has_v:
@@ -709,6 +827,8 @@ class FiveBarController:
         else:
             vx = vy = 0.0
         fx, fy, depth = self.scene.render_xy(x, y, vx, vy)
+        layer = self.passivity
+        fx, fy = layer.force(t, x, y, vx, vy, fx, fy)  # observer (+ damping when on)
         c0, c1 = self._force1, self._force2
         if c0 != 0.0 or c1 != 0.0:
             t0 = self._force_t0
@@ -726,15 +846,18 @@ class FiveBarController:
         step.penetration = depth
         force = self.force
         if not (_isfinite(f0) and _isfinite(f1)):
+            layer.not_applied()
             return self._refused(step, _LAZY_BAD_FORCE)
         b0 = b1 = 0.0
         if force.has_feedforward:
             b0, b1 = force.feedforward_xy(q1, q2, v1, v2)
             if not (_isfinite(b0) and _isfinite(b1)):
                 step._lazy_a, step._lazy_b = b0, b1
+                layer.not_applied()
                 return self._refused(step, _LAZY_BAD_BIAS)
         tau1, tau2, scale, s_sing, s_lim, near, refused = force.law(jac, measures, f0, f1,
                                                                     b0, b1)
+        layer.applied(0.0 if refused else scale)
         if refused:  # the 'refuse' policy near a singularity: zeros, as ForceOutput's
             step.force_rendered_x = step.force_rendered_y = 0.0
         else:

@@ -431,10 +431,10 @@ def apply_settings(core, haptics, changes, values, checked=None):
     ``checked``: what :meth:`HapticSetup.check` (node) or :meth:`HapticSetup.parse` (law, the
     node already checked) returned for the haptic changes, so the millisecond passivity check
     is not run again (None: checked here). The haptic settings, the torque limit and the PID
-    (re-built when a gain or the limit changed), approach, cross-fade time, force-command
-    timeout, and last the mode (its cross-fade starts from the torque last applied). Returns
-    True when the mode switched (the switch zeroed the force command). ValueError from a
-    setter (nothing after it is applied).
+    (re-built when a gain or the limit changed), approach, inertia scheduling, feed-forward,
+    cross-fade time, force-command timeout, and last the mode (its cross-fade starts from the
+    torque last applied). Returns True when the mode switched (the switch zeroed the force
+    command). ValueError from a setter (nothing after it is applied).
     """
     haptic = {k: v for k, v in changes.items() if k in HAPTIC_SPEC}
     if haptic:
@@ -444,6 +444,8 @@ def apply_settings(core, haptics, changes, values, checked=None):
     if set(changes) & set(PID_SPEC.names) or 'torque_limit' in changes:
         core.set_pid_config(PidConfig.from_values(values, core.torque_limit))
     core.set_approach(values['approach'], values['approach_speed'])
+    core.set_inertia_reference(values['inertia_reference'])
+    core.set_feedforward(values['feedforward'])
     core.set_switch_time(values['switch_time'])
     core.set_force_command_timeout(values['force_command_timeout'])
     switched = values['mode'] != core.mode

@@ -96,6 +96,13 @@ MOTION_SPEC = Spec((
           'min_jerk: straight path with a speed limit)', choices=APPROACHES),
     Param('approach_speed', 0.05, 'peak end-effector speed of the min_jerk approach',
           unit='m/s', min=0.001, max=1.0),
+    Param('inertia_reference', 0.0, 'inertia scheduling of the position PID: its output is '
+          'multiplied by M(q)/inertia_reference (M: the plant.* mass matrix at the measured '
+          'posture), so the gains act as on a joint of this inertia everywhere; 0: off (the '
+          'thesis)', unit='kg·m²', min=0.0, max=0.01),
+    Param('feedforward', 0.0, 'model feed-forward of the position mode along a min_jerk path '
+          '(share of M(q)·q̈_d + viscous·q̇_d + Coulomb·sign(q̇_d) of the plant.* model added to '
+          'the PID; 0: off, the thesis)', min=0.0, max=1.0),
     Param('max_state_age', 0.1, 'joint states older than this get zero torque (and the '
           'integral is held); no joint state for this long while active: warned and reported '
           'in /diagnostics', unit='s', min=0.001, max=1.0),
@@ -146,6 +153,25 @@ HAPTIC_SPEC = Spec((
           max=1000.0),
     Param('passivity.wall_depth', 0.03, 'band behind a wall over which its damping is taken',
           unit='m', min=0.0, max=0.5),
+    Param('passivity.layer', False, 'time-domain passivity layer (observer + variable '
+          'damping, docs/stability.md) on/off; on: stiffness beyond the passivity bound up to '
+          'passivity.max_stiffness is accepted and rendered with passivity control'),
+    Param('passivity.max_stiffness', 3000.0, 'with the layer on: the stiffest effect accepted '
+          '(further capped by the device: the torque-limited force over 10 encoder counts)',
+          **_STIFFNESS),
+    Param('passivity.max_damping', 20.0, "with the layer on: the passivity controller's "
+          "largest damping (further capped by the device's mass, loop rate and delay)",
+          **_DAMPING),
+))
+
+
+#: The commissioning gate (fivebar_controller.commissioning): checked on every activation.
+COMMISSIONING_SPEC = Spec((
+    Param('require_commissioning', False, 'refuse to activate unless the commissioning result '
+          'commissioning_file says passed (ros2 run fivebar_bringup commission); false: waived '
+          '(the simulated sessions; rig.launch.py sets true); checked on activate'),
+    Param('commissioning_file', '~/.ros/fivebar/commissioning.yaml', 'the commissioning result '
+          'file (YAML) the gate reads; ~ and $VARS expanded'),
 ))
 
 
@@ -157,7 +183,8 @@ def _read_only(spec: Spec) -> Spec:
 PLANT_PARAMETERS_SPEC = _read_only(PLANT_SPEC.prefixed('plant'))
 
 #: Everything a controller node declares besides the shared rig values.
-CONTROLLER_SPEC = PID_SPEC + MOTION_SPEC + HAPTIC_SPEC + PLANT_PARAMETERS_SPEC
+CONTROLLER_SPEC = (PID_SPEC + MOTION_SPEC + COMMISSIONING_SPEC + HAPTIC_SPEC
+                   + PLANT_PARAMETERS_SPEC)
 
 #: What only the in-process controller (haptic_loop_node) declares.
 INPROCESS_SPEC = Spec((

@@ -15,7 +15,12 @@ DAQ's hardware node and ros2_controllers' controllers:
 * activate starts control from scratch (no target, zero force command, fresh PID history);
 * deactivate publishes one zero effort command and stops control: no effort command, no
   controller state, targets ignored while inactive;
-* cleanup drops the core; ``autostart`` (default true) walks to active at start.
+* cleanup drops the core; ``autostart`` (default true) walks to active at start;
+* with ``require_commissioning`` (the rig's launch file) activate is refused unless
+  ``commissioning_file`` holds a passing commissioning result
+  (:func:`fivebar_controller.commissioning.check_commissioning`): the reason is logged and in
+  /diagnostics (ERROR, key ``commissioning``), the node stays inactive and up (activate it
+  through the lifecycle service after ``ros2 run fivebar_bringup commission``).
 
 While active it:
 
@@ -62,7 +67,10 @@ arrived for longer than ``max_state_age`` while active (the hardware node is gon
 not publishing: no effort command is sent, which the node also logs as a throttled warning);
 WARN ``output not applied: integral held`` while the DAQ does not apply the output. Keys:
 ``lifecycle_state``, ``mode``, ``joint_state_age_s``, ``joint_state_rate_hz``,
-``hardware_gone``, ``output_applied``, ``integral_held``.
+``hardware_gone``, ``output_applied``, ``integral_held``, and the force mode's passivity layer
+(``passivity.layer``, docs/stability.md): ``passivity_layer``, ``passivity_energy_j`` (the
+observed energy), ``passivity_damping_ns_per_m`` (the damping of the last cycle) and
+``passivity_activations_per_s`` (from the law's report in the loop process).
 Target subscriptions are reliable/volatile, depth 10: they accept what ``ros2 topic pub``
 sends (reliable, volatile or transient-local).
 
@@ -138,10 +146,11 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
+from .commissioning import check_commissioning
 from .controller import FiveBarController
-from .haptic_setup import HapticSetup
+from .haptic_setup import apply_settings, HapticSetup
 from . import loop_law
-from .params import HAPTIC_SPEC, node_spec, PID_SPEC
+from .params import HAPTIC_SPEC, node_spec
 from .pid import PidConfig
 
 WARN_THROTTLE_S = 2.0
@@ -222,6 +231,7 @@ class PidControllerNode(LifecycleNode):
         self._state_pub = None
         self._effort_pub = None
         self.transition_error = ''
+        self.commissioning_refused = ''  # why the gate refused the last activation
         try:
             self.parameters = SpecParameters(self, node_spec(default_mode, self.inprocess),
                                              validate=self._validate, apply=self._apply)
@@ -251,6 +261,7 @@ class PidControllerNode(LifecycleNode):
         self._last_sample = None  # time.monotonic() of the last joint state / sample / record
         self._gone = False
         self._held = False
+        self._passivity_report = None  # (energy J, damping N·s/m, activations/s) of the law
         self._diag_next = 0.0
         self._diag_key = None
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -288,6 +299,8 @@ class PidControllerNode(LifecycleNode):
             haptics.apply(core, checked=haptics.settings)
         except Exception as exc:  # noqa: B902  (one line, the node stays unconfigured)
             return self._fail('configure', exc)
+        for note in haptics.notes:
+            self.get_logger().info(note)
         with self._lock:
             self.core, self.haptics = core, haptics
             self._max_age = values['max_state_age']
@@ -304,6 +317,15 @@ class PidControllerNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start control from scratch: no target, zero force command, fresh PID history."""
+        values = self.parameters.values
+        self.commissioning_refused = ''
+        if values['require_commissioning']:
+            ok, why = check_commissioning(values['commissioning_file'])
+            if not ok:  # the gate (fivebar_controller.commissioning): stay inactive, say why
+                self.commissioning_refused = self.transition_error = why
+                self.get_logger().error(f'activation refused: {why}')
+                return _FAILURE
+            self.get_logger().info(why)
         with self._lock:
             self.core.reset()
             self._stamps.clear()
@@ -459,6 +481,8 @@ class PidControllerNode(LifecycleNode):
             if parsed is None:
                 raise ValueError(why)
             self._checked = (haptic, parsed)
+            for note in self.haptics.notes:
+                self.get_logger().info(note)
 
     def _apply(self, changes, values):
         """Apply an accepted change (post-set, executor thread) under the core lock."""
@@ -472,18 +496,7 @@ class PidControllerNode(LifecycleNode):
                 self._decimation = values.get('state_decimation', 1)
                 core = self.core
                 if core is not None:
-                    if haptic:
-                        self.haptics.apply(core, haptic, checked=parsed)
-                    if 'torque_limit' in changes:
-                        core.set_torque_limit(values['torque_limit'])
-                    if set(changes) & set(PID_SPEC.names) or 'torque_limit' in changes:
-                        core.set_pid_config(PidConfig.from_values(values, core.torque_limit))
-                    core.set_approach(values['approach'], values['approach_speed'])
-                    core.set_switch_time(values['switch_time'])
-                    core.set_force_command_timeout(values['force_command_timeout'])
-                    switched = values['mode'] != core.mode
-                    if switched:
-                        core.set_mode(values['mode'])
+                    switched = apply_settings(core, self.haptics, changes, values, parsed)
         except Exception as exc:  # noqa: B902  (validated before; never kill the executor)
             self.get_logger().error(f'applying {sorted(changes)} failed: {one_line(exc)}')
             return
@@ -745,7 +758,9 @@ class PidControllerNode(LifecycleNode):
         nan = math.nan
         if mode == loop_law.MODE_CODES['force']:
             desired, error, integral, derivative = (q0, q1), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
-            commanded, rendered, depth = (a, b), (c, d), e
+            commanded, rendered = (a, b), loop_law.unpack_pair(c)
+            depth, rate = loop_law.unpack_pair(e)
+            self._passivity_report = loop_law.unpack_pair(d) + (rate,)
         else:
             desired = (a, b)
             error = (a - q0 if math.isfinite(a) else 0.0, b - q1 if math.isfinite(b) else 0.0)
@@ -908,7 +923,10 @@ class PidControllerNode(LifecycleNode):
         age = self.joint_state_age()
         core = self.core
         label = self.state_label
-        if not self._active:
+        if not self._active and self.commissioning_refused:
+            level, message = DiagnosticStatus.ERROR, (
+                f'activation refused: {self.commissioning_refused}')
+        elif not self._active:
             level, message = DiagnosticStatus.OK, f'not active ({label}): no effort command'
         elif self._gone:
             level, message = DiagnosticStatus.WARN, (
@@ -926,9 +944,24 @@ class PidControllerNode(LifecycleNode):
                   'joint_state_rate_hz': f'{self._rate:.1f}',
                   'hardware_gone': str(self._gone).lower(),
                   'output_applied': str(not self._held).lower(),
-                  'integral_held': str(self._held).lower()}
+                  'integral_held': str(self._held).lower(),
+                  'commissioning': self.commissioning_refused or 'not refused'}
+        values.update(self._passivity_values(core))
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return status
+
+    def _passivity_values(self, core):
+        """Return the passivity layer's /diagnostics values (the law's report in process)."""
+        if core is None:
+            return {}
+        layer = core.passivity
+        report = self._passivity_report if self._law_fields is not None else None
+        energy, damping, rate = report if report is not None else (
+            layer.energy, layer.damping, layer.activations_per_second)
+        return {'passivity_layer': str(layer.enabled).lower(),
+                'passivity_energy_j': f'{energy:.4g}',
+                'passivity_damping_ns_per_m': f'{damping:.4g}',
+                'passivity_activations_per_s': f'{rate:.1f}'}
 
     def _publish(self, stamp, step):
         if self._effort_pub is not None:
@@ -1000,8 +1033,10 @@ def run(node_name='pid_controller_node', default_mode='position', args=None):
                 return 1
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            if node.parameters['autostart'] and not node.autostart():
-                return 1  # the transition logged its one-line reason
+            if node.parameters['autostart'] and not node.autostart() \
+                    and not node.commissioning_refused:
+                return 1  # the transition logged its one-line reason (the commissioning
+                # gate's refusal keeps the node up, inactive, saying why in /diagnostics)
             try:
                 while not stop.is_set() and rclpy.ok():
                     executor.spin_once(timeout_sec=0.05)

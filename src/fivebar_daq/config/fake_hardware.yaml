@@ -37,6 +37,11 @@
     sim_device_timeout: 5.0  # process: the device exits when no client has been connected for this long (read on configure) [s] range [0.5, 3600]
     sim_device_rate_hz: 1000.0  # process: the device advances the plant and checks its watchdog at this rate (a reading is at most one device period old) (read on configure) [Hz] range [50, 5000]
     hardware_watchdog_timeout: 0.1  # sim_device process: the emulated device's hardware watchdog, as daq_node's: the device drops the enable line and sets both outputs to 0 V when the loop has not petted it for this long; 0: off (read on configure) [s] range [0, 10]
+    fault.encoder_sign: [1, 1]  # simulated wiring fault: counting direction of each encoder as wired (-1: counts backwards, what daq_node encoder_signs undoes); [1, 1]: none (read on configure) range [-1, 1]
+    fault.swap_outputs: false  # simulated wiring fault: each analog output drives the other motor's amplifier (what the ao_channels order undoes) (read on configure)
+    fault.dead_encoder: -1  # simulated fault: this joint's encoder (0: theta1, 1: theta2) gives no counts; -1: none (read on configure) range [-1, 1]
+    fault.dead_amplifier: -1  # simulated fault: this motor's amplifier (0: motor 1, 1: motor 2) gives no torque; -1: none (read on configure) range [-1, 1]
+    fault.motor_reversed: [false, false]  # simulated wiring fault per motor: its leads are swapped, its torque acts the other way (read on configure)
     plant.link_mass: [0.012, 0.008, 0.008, 0.012]  # link masses (links 1..4) (read on configure) [kg] range [0.0001, 5]
     plant.link_com: [0.037, 0.06, 0.06, 0.037]  # centre of mass from the proximal joint, along the link (links 1..4) (read on configure) [m] range [0, 1]
     plant.link_inertia: [1.4e-05, 9.6e-06, 9.6e-06, 1.4e-05]  # link inertia about the centre of mass (links 1..4) (read on configure) [kg·m²] range [0, 0.1]

@@ -247,8 +247,24 @@ SIM_CONFIG_SPEC = Spec((
           max=1.0),
 ))
 
+#: fake_hardware_node: wiring faults simulated between the node's view and the plant (what
+#: ``ros2 run fivebar_bringup commission`` must diagnose; all off by default).
+FAULT_SPEC = _on_configure(Spec((
+    Param('fault.encoder_sign', (1, 1), 'simulated wiring fault: counting direction of each '
+          'encoder as wired (-1: counts backwards, what daq_node encoder_signs undoes); '
+          '[1, 1]: none', min=-1, max=1, length=2, validator=_signs),
+    Param('fault.swap_outputs', False, 'simulated wiring fault: each analog output drives the '
+          "other motor's amplifier (what the ao_channels order undoes)"),
+    Param('fault.dead_encoder', -1, "simulated fault: this joint's encoder (0: theta1, 1: "
+          'theta2) gives no counts; -1: none', min=-1, max=1),
+    Param('fault.dead_amplifier', -1, "simulated fault: this motor's amplifier (0: motor 1, 1: "
+          'motor 2) gives no torque; -1: none', min=-1, max=1),
+    Param('fault.motor_reversed', (False, False), 'simulated wiring fault per motor: its leads '
+          'are swapped, its torque acts the other way', length=2),
+)))
+
 #: fake_hardware_node: the loop, the encoder model, the simulated device and the plant.
-FAKE_HARDWARE_SPEC = (LOOP_SPEC + ENCODER_SPEC + SIM_DEVICE_SPEC
+FAKE_HARDWARE_SPEC = (LOOP_SPEC + ENCODER_SPEC + SIM_DEVICE_SPEC + FAULT_SPEC
                       + _on_configure(PLANT_SPEC.prefixed('plant')) + WATCHDOG_CHECKS)
 
 _HEADER_TAIL = """\
