@@ -543,7 +543,7 @@ def _run(node, args, output, stop, executor_cls):
                              f'({", ".join(others)})')
         exc.publish(np.zeros(2))
         # a few more samples: the device at rest, the zero command applied
-        t_end = time.monotonic() + 0.2
+        t_end = time.monotonic() + 0.3
         while time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.02)
             if exc.session.finished:

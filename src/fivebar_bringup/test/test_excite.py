@@ -85,12 +85,14 @@ def test_session_completes_and_writes_the_bag(session):
     geometry = ex.FiveBarGeometry()
     for j, (lo, hi) in enumerate(geometry.joint_limits):
         assert lo + 0.1 < js.position[:, j].min() and js.position[:, j].max() < hi - 0.1
-    # the last 0.3 s: at rest, near home, zero torque
+    # the last 0.3 s: at rest, near home; the torque ramped to zero at the end
     last = t > t[-1] - 0.3
     home = np.asarray(rig.HOME_ANGLES)
     assert np.max(np.abs(js.position[last] - home)) < 0.005 + 3 * NOISE
     assert np.max(np.ptp(js.position[last], axis=0)) < 0.003
-    assert np.all(js.effort[last] == 0.0)
+    assert np.max(np.abs(js.effort[last])) < 0.005
+    assert np.all(js.effort[t > t[-1] - 0.05] == 0.0)
+    assert np.all(cmd.effort[-3:] == 0.0)
     side = json.loads((bag / 'excitation.json').read_text())
     assert side['exit_code'] == 0 and side['outcome']['outcome'] == 'complete'
     assert side['design']['kind'] == 'multisine'
@@ -128,7 +130,7 @@ def test_identify_the_device_from_the_session(session):
     assert rc == 0, log
     rec, _ = read_recording(bag, bagio.JOINT_STATES)
     result = identify(rec, PlantParams())
-    true = dict(zip(result.names, base_parameters(PlantParams())))
+    true = base_parameters(PlantParams())
     found = dict(zip(result.names, result.theta))
     # what docs/identification.md reports for an excite session on the simulated rig (the
     # simulator's own integration error is part of it): inertial groups within 10 %, friction
@@ -178,7 +180,7 @@ def test_estop_during_the_session_stops_it_at_rest(tmp_path):
     js = data.joint_states
     t = js.seconds(data.start_ns, 'stamp')
     last = t > t[-1] - 0.3
-    assert np.all(js.effort[last] == 0.0)                   # e-stop: no torque
+    assert np.all(js.effort[last] == 0.0)                   # e-stop: no torque applied
     assert np.max(np.ptp(js.position[last], axis=0)) < 0.003  # at rest
     assert np.all(data.effort_command.effort[-3:] == 0.0)
     side = json.loads((bag / 'excitation.json').read_text())
