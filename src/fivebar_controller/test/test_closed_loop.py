@@ -144,16 +144,23 @@ def test_thesis_step_settles_within_half_a_millimetre(graph):
 
 def test_controller_state_is_consistent_with_joint_states(graph):
     probe, _ = graph
-    probe.spin(0.5)
-    joints = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in probe.joints}
-    efforts = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in probe.efforts}
+
+    def key(msg):
+        return (msg.header.stamp.sec, msg.header.stamp.nanosec)
+
+    def matches():
+        """Return the last 100 states with the joint state and the effort of their stamp."""
+        joints = {key(m): m for m in probe.joints}
+        efforts = {key(m): m for m in probe.efforts}
+        # the newest messages of the other topics may still be in flight
+        return [(s, joints[key(s)], efforts[key(s)]) for s in probe.states[-100:]
+                if key(s) in joints and key(s) in efforts]
+
+    # (a loaded probe receives the three topics unevenly: wait for the stamps to meet)
+    probe.spin_until(lambda: len(matches()) > 50, 10.0)
     matched = 0
-    for state in probe.states[-100:]:
-        key = (state.header.stamp.sec, state.header.stamp.nanosec)
-        if key not in joints or key not in efforts:
-            continue  # the newest messages of the other topics may still be in flight
+    for state, js, effort in matches():
         matched += 1
-        js = joints[key]
         order = [list(js.name).index(n) for n in ('theta1', 'theta2')]
         measured = np.array([js.position[i] for i in order])
         np.testing.assert_allclose(state.measured, measured, rtol=0, atol=1e-12)
@@ -161,7 +168,7 @@ def test_controller_state_is_consistent_with_joint_states(graph):
         np.testing.assert_allclose([state.end_effector.x, state.end_effector.y],
                                    KIN.forward(measured), atol=1e-12)
         np.testing.assert_allclose(state.voltage, 91.35 * np.array(state.torque), atol=1e-9)
-        np.testing.assert_allclose(efforts[key].effort, state.torque, atol=0)
+        np.testing.assert_allclose(effort.effort, state.torque, atol=0)
     assert matched > 50
 
 
@@ -179,7 +186,14 @@ def test_runtime_gain_change_takes_effect_and_bad_value_is_refused(graph):
     def after(state):
         return state.header.stamp.sec * 10**9 + state.header.stamp.nanosec > changed
 
-    assert probe.spin_until(lambda: sum(map(after, probe.states[-200:])) > 100, 10)
+    def usable(state):
+        return after(state) and not any(state.saturated)
+
+    # Wait for enough unsaturated states after the change: how many of the first ones the
+    # clamp takes (the device pulled toward the new target) depends on how fast the loaded
+    # graph answers, not on the law checked here.
+    assert probe.spin_until(lambda: sum(map(after, probe.states[-200:])) > 100
+                            and sum(map(usable, probe.states[-200:])) > 20, 20)
     checked = 0
     for state in filter(after, probe.states[-200:]):
         if any(state.saturated):

@@ -55,6 +55,11 @@ def stamp_ns(msg):
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+def seconds(msg):
+    """Return a message's header stamp in s."""
+    return stamp_ns(msg) * 1e-9
+
+
 class Probe:
     """The user and the hand: parameter clients, publishers, and recordings of the topics."""
 
@@ -277,9 +282,13 @@ def test_force_command_maps_through_the_jacobian_and_nan_gives_zero_torque(graph
         probe.force_command(bad, 0.1)
         probe.hand(0.0, 0.0)  # nothing to hold against any more
         assert probe.spin_until(lambda: probe.states[-1].force_commanded.x == 0.0, 5)
-        probe.spin(0.1)
-        assert all(v == 0.0 for s in probe.states[-10:] for v in s.torque)
-        assert all(v == 0.0 for m in probe.efforts[-10:] for v in m.effort)
+        # the next 10 states and effort commands (counted, not a duration: a loaded
+        # controller answers fewer joint states per second)
+        first, effort = len(probe.states), len(probe.efforts)
+        assert probe.spin_until(lambda: len(probe.states) >= first + 10
+                                and len(probe.efforts) >= effort + 10, 5)
+        assert all(v == 0.0 for s in probe.states[first:first + 10] for v in s.torque)
+        assert all(v == 0.0 for m in probe.efforts[effort:effort + 10] for v in m.effort)
         probe.hand(-force[0], -force[1])
         probe.force_command(*force)
         assert probe.spin_until(lambda: probe.states[-1].force_commanded.x == force[0], 5)
@@ -295,6 +304,27 @@ def _switch_window(probe, start, mode, samples=25):
     assert first > 0 and states[first - 1].mode != mode, 'no sample before the switch'
     return states[first - 1:first + samples], np.array(
         [s.torque for s in states[first - 1:first + samples]])
+
+
+def _wait_switched(probe, start, mode, samples=25, timeout=10.0):
+    """
+    Spin until ``samples`` states in ``mode`` arrived after ``start`` (the switch window).
+
+    A fixed spin is not enough on a loaded machine: the controller answers fewer joint states
+    per second there (it takes the newest), and the window is counted in its answers.
+    """
+    def arrived():
+        return sum(s.mode == mode for s in probe.states[start:]) > samples
+    assert probe.spin_until(arrived, timeout), (
+        f'{sum(s.mode == mode for s in probe.states[start:])} states in {mode} mode after '
+        f'{timeout:g} s')
+
+
+def _pid_output(state, kp, ki, kd):
+    """Return the PID's own output of a position-mode state (N·m), from its reported terms."""
+    pid = (kp * np.array(state.error) + ki * np.array(state.integral)
+           + kd * np.array(state.derivative))
+    return np.clip(pid, -TORQUE_LIMIT, TORQUE_LIMIT)
 
 
 def _steps_per_period(states, torque, rate=200.0):
@@ -324,7 +354,7 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     # force (#12): the force sent in position mode is never rendered after it.
     start = probe.mark()
     assert probe.set(mode='force')[0].successful
-    probe.spin(0.3)
+    _wait_switched(probe, start[0], 'force')
     states, torque = _switch_window(probe, start[0], 'force')
     jump = float(np.max(np.abs(torque[0])))  # what a switch without a fade would do
     steps = _steps_per_period(states, torque)
@@ -348,13 +378,34 @@ def test_switching_mode_on_the_live_node_has_no_torque_jump(graph):
     start = probe.mark()
     assert probe.set(mode='position')[0].successful
     probe.hand(0.0, 0.0)
-    probe.spin(0.3)
+    _wait_switched(probe, start[0], 'position')
     states, torque = _switch_window(probe, start[0], 'position')
     # At zero error the PID's output is ~0: without a fade the torque would drop by |J^T F|.
     jump = float(np.max(np.abs(torque[0])))
-    steps = _steps_per_period(states, torque)
     assert jump > 0.02
-    assert steps <= 0.25 * jump, (jump, steps)  # the rest is the PID catching the device
+    # The output is the cross-fade, sample by sample: alpha * PID + (1 - alpha) * the torque
+    # at the switch, alpha linear in sample time over switch_time from the first sample in
+    # position mode (at which the torque is still the one before the switch: no jump there).
+    kp, ki, kd, switch_time = probe.get('kp', 'ki', 'kd', 'switch_time')
+    t = np.array([stamp_ns(s) for s in states[1:]]) * 1e-9
+    alpha = np.clip((t - t[0]) / switch_time, 0.0, 1.0)[:, None]
+    pid = np.array([_pid_output(s, kp, ki, kd) for s in states[1:]])
+    np.testing.assert_allclose(
+        torque[1:], np.clip(alpha * pid + (1.0 - alpha) * torque[0], -TORQUE_LIMIT,
+                            TORQUE_LIMIT), atol=1e-9)
+    np.testing.assert_allclose(torque[1], torque[0], atol=1e-12)
+    assert alpha[-1, 0] == 1.0  # the window covers the whole fade
+    # Per DAQ period the torque changes by the fade's share of the jump (1/20 at 200 Hz) plus
+    # the PID catching the released device: how fast that moves depends on when the hand's
+    # release lands relative to the switch (later on a loaded machine, when alpha is larger),
+    # so its part is bounded by the PID's own change, measured, not by a fixed share of the
+    # jump (0.25 on a quiet machine, 0.275 seen at load 7).
+    steps = _steps_per_period(states, torque)
+    pid_steps = _steps_per_period(states[1:], alpha * pid)
+    fade = 1.0 / (200.0 * switch_time)
+    print(f'force -> position: jump {jump:.4f} N·m, largest step {steps:.4f} N·m per period '
+          f'({steps / jump:.3f} of the jump; fade share {fade:.3f}, PID {pid_steps:.4f})')
+    assert steps <= fade * jump + pid_steps + 1e-9, (jump, steps, pid_steps)
     assert np.max(np.abs([s.torque for s in probe.states[start[0]:]])) <= TORQUE_LIMIT
     probe.force_command(0.0, 0.0)
 
@@ -366,17 +417,35 @@ def test_wall_penetration_is_force_over_stiffness_and_the_wall_never_pulls(graph
     result = probe.set_atomically({**WALL, 'wall.enabled': True, 'mode': 'force'})
     assert result.successful, result.reason
     probe.hand(0.0, -PUSH)  # (in force mode: the soft thesis PID would give way)
-    probe.spin(5.0)
-    states = [s for s in probe.states[start[0]:] if s.mode == 'force']
     rate = 200.0
-    last = states[-int(1.5 * rate):]
-    penetration = np.array([s.wall_penetration for s in last])
     expected = PUSH / WALL['wall.stiffness']
+    # Wait for the wall's steady state: 1.5 s of states with no sustained oscillation, over
+    # which the DAQ applied the wall throughout. On a loaded machine the DAQ's watchdog may
+    # trip (a command later than 50 ms: 0 V, the documented safe output); the hand then
+    # pushes the released device deeper and the wall takes it back. That is not the wall's
+    # statics, so such a window does not count; the wait fails if the wall never settles.
+    last = []
+
+    def settled():
+        nonlocal last
+        states = [s for s in probe.states[start[0]:] if s.mode == 'force']
+        window = states[-int(1.5 * rate):]
+        if len(window) < int(1.5 * rate) or seconds(window[-1]) - seconds(window[0]) < 1.4:
+            return False
+        t0, t1 = seconds(window[0]), seconds(window[-1])
+        joints = [m for m in probe.joints[start[1]:] if t0 <= seconds(m) <= t1]
+        applied = bool(joints) and all(any(v != 0.0 for v in m.effort) for m in joints)
+        pen = np.array([s.wall_penetration for s in window])
+        last = window
+        return applied and np.ptp(pen) < 0.1 * expected
+    probe.spin_until(settled, 30.0)
+    penetration = np.array([s.wall_penetration for s in last])
     print(f'wall: mean penetration {np.mean(penetration) * 1e3:.2f} mm, F/K '
           f'{expected * 1e3:.1f} mm, peak-to-peak {np.ptp(penetration) * 1e3:.3f} mm')
     assert np.mean(penetration) == pytest.approx(expected, rel=0.10), (
         f'mean {np.mean(penetration) * 1e3:.2f} mm vs F/K = {expected * 1e3:.1f} mm')
     assert np.ptp(penetration) < 0.1 * expected  # settled: no sustained oscillation
+    states = [s for s in probe.states[start[0]:] if s.mode == 'force']
     depth = WALL['wall.offset'] - np.array([ee(s)[1] for s in last])
     np.testing.assert_allclose(depth, penetration, atol=1e-12)
     # In contact, the rendered force is the wall's K·δ − B·v_n pushing out (+y).
@@ -421,11 +490,29 @@ def test_spring_displacement_is_resisted_with_stiffness_times_displacement(graph
     result = probe.set_atomically({**SPRING, 'spring.enabled': True, 'mode': 'force'})
     assert result.successful, result.reason
     probe.hand(0.0, -SPRING_PUSH)
-    probe.spin(4.0)
-    start = len(probe.joints) - 200
-    states = {stamp_ns(s): s for s in probe.states[-300:]}
+    # Compare over 200 joint states at rest (the end-effector within 1 mm: the effort of a
+    # sample answers an earlier one, the same displacement only at rest) with the spring
+    # applied throughout. On a loaded machine the DAQ's watchdog may trip (a command later
+    # than 50 ms: 0 V, the documented safe output) and the hand moves the released device;
+    # such a window is not the spring's statics. Wait for one (the spring settles in ~2 s).
+    mark = probe.mark()
+    window = []
+
+    def at_rest():
+        nonlocal window
+        window = probe.joints[mark[1]:][-200:]
+        if len(window) < 200:
+            return False
+        points = np.array([KIN.forward(np.array(m.position)) for m in window])
+        applied = all(any(v != 0.0 for v in m.effort) for m in window)
+        return applied and float(np.max(np.ptp(points, axis=0))) < 1e-3
+    assert probe.spin_until(at_rest, 30.0), 'the spring never held the device at rest'
+    last = stamp_ns(window[-1])  # and the controller's states of those samples
+    probe.spin_until(lambda: stamp_ns(probe.states[-1]) >= last, 5.0)
+    # (by stamp, from before the mark too: the probe may take the two topics unevenly)
+    states = {stamp_ns(s): s for s in probe.states[max(0, mark[0] - 2000):]}
     checked, worst = 0, 0.0
-    for js in probe.joints[start:]:
+    for js in window:
         state = states.get(stamp_ns(js))
         if state is None:
             continue
@@ -473,6 +560,8 @@ def test_force_command_at_a_singular_configuration_gives_no_torque_spike(graph):
     # The hand drives the device up to the top of the workspace, where both chains stretch
     # (measure ~0.02, below half the 0.05 threshold), against the command and the spring.
     start = probe.mark()
+    # (by stamp: a loaded probe may still be receiving states of the mode switch's fade)
+    t_start = probe.node.get_clock().now().nanoseconds
     probe.hand(0.0, 1.0)
 
     def singular():
@@ -485,8 +574,8 @@ def test_force_command_at_a_singular_configuration_gives_no_torque_spike(graph):
     probe.force_command(0.4, 0.3)
     assert probe.spin_until(lambda: probe.states[-1].force_commanded.x > 0.3, 5)
     probe.spin(0.3)
-    states = probe.states[start[0]:]
-    efforts = probe.efforts[start[2]:]
+    states = [s for s in probe.states[start[0]:] if stamp_ns(s) >= t_start]
+    efforts = [m for m in probe.efforts[start[2]:] if stamp_ns(m) >= t_start]
     torque = np.array([m.effort for m in efforts])
     measures = np.array([_measure(s) for s in states])
     assert measures[0] > THRESHOLD  # it started outside the flagged zone
@@ -512,7 +601,7 @@ def test_force_command_at_a_singular_configuration_gives_no_torque_spike(graph):
         elif m >= THRESHOLD and not any(state.saturated):  # outside it is rendered in full
             np.testing.assert_allclose(rendered(state), [state.force_commanded.x,
                                                          state.force_commanded.y], atol=1e-12)
-    assert any(m < 0.5 * THRESHOLD for m in measures[inside[0] - start[0]:])
+    assert any(_measure(s) < 0.5 * THRESHOLD for s in probe.states[inside[0]:])
     # The 'refuse' policy gives zero torque in the whole flagged zone as well.
     assert probe.set(singularity_policy='refuse')[0].successful
     probe.spin(0.2)
