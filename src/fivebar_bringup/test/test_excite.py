@@ -120,7 +120,7 @@ def test_session_spectrum_each_joint(session):
 
 
 def test_identify_the_device_from_the_session(session):
-    """excite -> identify: the fake hardware's own base parameters within tolerance."""
+    """Excite, then identify: the fake hardware's own base parameters within tolerance."""
     from fivebar_analysis.identification import identify
     from fivebar_bringup.identify import read_recording
     from fivebar_dynamics.plant import PlantParams
