@@ -235,3 +235,36 @@ def test_refuses_while_another_controller_publishes(tmp_path):
         assert 'other_controller' in own[0]
         assert daq.stop() == 0, daq.log()
     assert not (tmp_path / 'other').exists()
+
+
+def test_stale_joint_states_stop_the_session(tmp_path):
+    """The DAQ node stopped (SIGSTOP) mid-session: zero torque, then a stale stop, exit 3."""
+    import os
+    import signal
+    testing.setup_test_domain()
+    bag = tmp_path / 'stale'
+    with testing.NodeProcess() as daq, testing.NodeProcess() as tool:
+        daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
+        assert daq.wait_for_log('active', timeout=60), daq.log()
+        run_excite(tool, bag, '--duration', '20', '--stale', '1')
+
+        def exciting():
+            return any(line.startswith('excite: excite') and '%' in line
+                       and 'peak torque 0.0000' not in line for line in lines(tool.log()))
+        assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+        os.killpg(daq.pid, signal.SIGSTOP)     # the node only: its loop has a group of its own
+        try:
+            rc = wait_exit(tool, 60)
+        finally:
+            os.killpg(daq.pid, signal.SIGCONT)
+        log = tool.log()
+        assert rc == 3, log
+        assert any('halt: /joint_states stale' in line for line in lines(log)), log
+        stop = [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+        assert len(stop) == 1 and 'stale' in stop[0], log
+        assert daq.stop() == 0, daq.log()
+        assert OUTPUTS_SAFE in daq.log()
+    data = bagio.read_session(bag, required=(bagio.JOINT_STATES, bagio.EFFORT_COMMAND))
+    assert np.all(data.effort_command.effort[-3:] == 0.0)
+    side = json.loads((bag / 'excitation.json').read_text())
+    assert side['exit_code'] == 3 and 'stale' in side['outcome']['halt_reason']
