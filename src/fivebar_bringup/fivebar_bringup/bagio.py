@@ -271,7 +271,7 @@ def controller_state(stamp_ns, store=None, **values):
             kwargs[name] = list(given) if given is not None else ['theta1', 'theta2']
         elif name == 'saturated':
             kwargs[name] = np.asarray(given if given is not None else (False, False), dtype=bool)
-        elif name == 'wall_penetration':
+        elif kind == 1:  # a scalar (wall_penetration, passivity_*)
             kwargs[name] = float(given or 0.0)
         elif kind == 3:  # fixed-size array
             kwargs[name] = np.asarray(given if given is not None else (0.0, 0.0),

@@ -768,6 +768,7 @@ class PidControllerNode(LifecycleNode):
             integral = loop_law.unpack_pair(e)
             commanded = rendered = (0.0, 0.0)
             depth = 0.0
+            self._passivity_report = (0.0, 0.0, 0.0)
         kin = core.kinematics.point(q0, q1) if math.isfinite(q0) and math.isfinite(q1) else None
         ee = (kin[0], kin[1]) if kin is not None and kin[2] is not None else (nan, nan)
         target = self._law_targets.get(seq) if mode == loop_law.MODE_CODES['position'] \
@@ -794,6 +795,8 @@ class PidControllerNode(LifecycleNode):
         state.force_commanded.x, state.force_commanded.y = commanded
         state.force_rendered.x, state.force_rendered.y = rendered
         state.wall_penetration = depth
+        (state.passivity_energy, state.passivity_damping,
+         state.passivity_activations) = self._passivity_report
         publisher.publish(state)
 
     def _measure_rate(self, stamp):
@@ -997,6 +1000,11 @@ class PidControllerNode(LifecycleNode):
                                                             for v in step.force_commanded)
         state.force_rendered.x, state.force_rendered.y = (float(v) for v in step.force_rendered)
         state.wall_penetration = float(step.penetration)
+        layer = self.core.passivity if step.mode == 'force' else None
+        state.passivity_energy = float(layer.energy) if layer is not None else 0.0
+        state.passivity_damping = float(layer.damping) if layer is not None else 0.0
+        state.passivity_activations = (float(layer.activations_per_second)
+                                       if layer is not None else 0.0)
         publisher.publish(state)
 
 

@@ -42,3 +42,13 @@ geometry_msgs/Vector3 force_commanded
 geometry_msgs/Vector3 force_rendered
 # Penetration depth into a virtual wall (m); 0 when not in contact.
 float64 wall_penetration
+
+# Force mode's time-domain passivity layer (passivity.layer, docs/stability.md); all 0 in
+# position mode. Energy observed at the device port since the last reset (J; negative: the
+# device has generated energy, which the layer, when on, dissipates); observed with the layer
+# off too (then damping and activations stay 0).
+float64 passivity_energy
+# Variable damping the passivity controller applied in this step (N·s/m).
+float64 passivity_damping
+# Passivity controller activations per second over the last second (1/s).
+float64 passivity_activations
