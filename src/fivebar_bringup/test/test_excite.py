@@ -268,3 +268,36 @@ def test_stale_joint_states_stop_the_session(tmp_path):
     assert np.all(data.effort_command.effort[-3:] == 0.0)
     side = json.loads((bag / 'excitation.json').read_text())
     assert side['exit_code'] == 3 and 'stale' in side['outcome']['halt_reason']
+
+
+def test_sigint_ramps_out_and_returns_home(tmp_path):
+    """Ctrl+C mid-session: the excitation ramps out, the device goes home, exit 3."""
+    import os
+    import signal
+    testing.setup_test_domain()
+    bag = tmp_path / 'sigint'
+    with testing.NodeProcess() as daq, testing.NodeProcess() as tool:
+        daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
+        assert daq.wait_for_log('active', timeout=60), daq.log()
+        run_excite(tool, bag, '--duration', '20')
+
+        def exciting():
+            return any(line.startswith('excite: excite') and '%' in line
+                       and 'peak torque 0.0000' not in line for line in lines(tool.log()))
+        assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+        os.killpg(tool.pid, signal.SIGINT)
+        rc = wait_exit(tool, 60)
+        log = tool.log()
+        assert rc == 3, log
+        assert any('SIGINT: stopping the excitation, returning home' in line
+                   for line in lines(log)), log
+        stop = [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+        assert len(stop) == 1 and 'SIGINT received' in stop[0] and 'at rest at home' in stop[0]
+        assert daq.stop() == 0, daq.log()
+    data = bagio.read_session(bag, required=(bagio.JOINT_STATES,))
+    js = data.joint_states
+    t = js.seconds(data.start_ns, 'stamp')
+    last = t > t[-1] - 0.3
+    assert np.max(np.abs(js.position[last] - np.asarray(rig.HOME_ANGLES))) < 0.005 + 3 * NOISE
+    side = json.loads((bag / 'excitation.json').read_text())
+    assert side['exit_code'] == 3 and side['outcome']['excitation_s'] < 20
