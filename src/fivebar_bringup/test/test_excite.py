@@ -5,7 +5,8 @@ A session on the simulated rig (encoder noise and quantisation on) writes a bag 
 joint states and the commands, stays within the torque bound, the duration and the joint
 limits, and ends at rest near home; identifying the device from that bag gives its own
 parameters back within the identification's tolerances. An e-stop during the session stops it
-(exit 3, zero torque, the device at rest); refusals (no device, bad options, another
+(exit 3, zero torque, the device at rest), so do stale joint states (the DAQ node stopped) and
+SIGINT (after the return home); refusals (no device, bad options, another
 controller) are one line with exit 2, and drive nothing.
 """
 
