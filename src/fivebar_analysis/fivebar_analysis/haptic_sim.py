@@ -17,6 +17,11 @@ What the loop process does on the rig, with the device replaced by
   evaluated every substep from the true state (the hand is continuous) and given to the plant
   with ``set_external_force``; the hand's mass rides in the plant's end-effector mass.
 
+A periodic push (a hand with a sinusoidal part) drives the contact for as long as a constant
+push would be simulated, then its sinusoid stops (``Hand.drive_until``) and the run goes on for
+:data:`RING_DOWN` s with the mean push alone: oscillation is judged there, on the free response
+(see :func:`judge`).
+
 Energy bookkeeping, all from the true (not the measured) motion: the actuators' work
 ``W_act(t) = Σ τ·Δq`` (exact for a held torque), the hand's work ``W_hand(t) = Σ F_hand·Δx``
 and the device's kinetic energy. Energy balance: W_hand + W_act = ΔKE + friction losses. The
@@ -182,7 +187,12 @@ def run_contact(hand, stiffness, rate_hz, layer, damping=0.0, wall=None, delay_s
     plant.reset(ik.motor_angles)
     period = 1.0 / float(rate_hz)
     window = judge_window(hand, stiffness)
-    steps = int(round(max(wall.duration, 5.0 * window) * rate_hz))
+    length = max(wall.duration, 5.0 * window)
+    if hand.amplitude and hand.frequency and not hand.lets_go:
+        stop = hand.drive_until if math.isfinite(hand.drive_until) else length
+        hand = hand.replace(drive_until=stop)  # the drive stops, the mean push goes on
+        length = max(length, stop + max(RING_DOWN, 5.0 * window))
+    steps = int(round(length * rate_hz))
     sub = max(1, int(round(period / plant.dt)))
     if abs(sub * plant.dt - period) > 1e-9:
         raise ValueError(f'rate_hz {rate_hz} is not a whole number of plant substeps')
@@ -251,6 +261,9 @@ def run_contact(hand, stiffness, rate_hz, layer, damping=0.0, wall=None, delay_s
 #: The smallest end-effector mass of the device (kg; haptic_setup.DevicePassivity's).
 DEVICE_MASS = 0.016
 
+#: How long a run goes on after a periodic push's sinusoid stops (s): the free response judged.
+RING_DOWN = 1.5
+
 
 def judge_window(hand, stiffness):
     """
@@ -275,15 +288,20 @@ def judge(run, count=1.6e-5, torque_limit=rig.TORQUE_LIMIT, window=0.25, floor_c
     """
     Judge a :class:`ContactRun` in place and return it.
 
-    * no sustained oscillation: over the last ``window`` s the penetration, less its periodic
-      response to the push (fundamental and harmonics: a sinusoidal push moves the contact
-      legitimately, and bounces it near the contact's resonance), varies by at
-      most ``floor_counts`` encoder counts (``count``: one count at the end-effector, m) or
-      by at most half of what it varied in the first window after contact;
+    * no sustained oscillation: over the last ``window`` s the penetration varies by at most
+      ``floor_counts`` encoder counts (``count``: one count at the end-effector, m) or by at
+      most half of what it varied in the first window after contact. For a periodic push
+      whose sinusoid stopped before the last window (:func:`run_contact` stops it and lets the
+      contact ring down) the reference is the first window after the stop: what the drive
+      forced (a bouncing contact near its resonance, sub-harmonics of an impact included) is
+      not an instability; an oscillation that the contact keeps up on its own once the drive
+      has stopped is. While the drive still acts in the window, its periodic response
+      (fundamental and harmonics) is fitted out first;
     * passivity: the actuators' work never exceeds the tolerance: 2·F_max·count (the
       observer sees quantised positions; F_max the largest force rendered) + 2 % of the
       hand's largest work (J);
-    * at rest in contact (a holding hand, constant push, not saturated): the force rendered
+    * at rest in contact (a holding hand, a constant push over the last window, not
+      saturated): the force rendered
       over the last window is within ``force_tolerance`` of K·d (true d).
     """
     t, depth = run.time, run.penetration
@@ -304,7 +322,11 @@ def judge(run, count=1.6e-5, torque_limit=rig.TORQUE_LIMIT, window=0.25, floor_c
         reasons.append('never touched the wall')
     else:
         resid = depth[last] - _forced_fit(t[last], depth[last], run.hand)
-        first = (t >= t[contact[0]]) & (t < t[contact[0]] + window)
+        start = t[contact[0]]
+        stop = run.hand.drive_until
+        if run.hand.amplitude and start < stop <= t[-1] - window:
+            start = stop  # the free response after the drive: the reference
+        first = (t >= start) & (t < start + window)
         first_resid = depth[first] - _forced_fit(t[first], depth[first], run.hand)
         run.oscillation = float(np.ptp(resid))
         first_amp = float(np.ptp(first_resid)) if first_resid.size else 0.0
@@ -318,7 +340,8 @@ def judge(run, count=1.6e-5, torque_limit=rig.TORQUE_LIMIT, window=0.25, floor_c
         run.saturated = run.rest_force >= 0.95 * lim
         kd = run.stiffness * run.rest_penetration
         run.rest_force_error = (run.rest_force - kd) / kd if kd > 0 else math.inf
-        if not run.hand.amplitude and not run.saturated and run.rest_penetration > 0.0 and \
+        driven = bool(run.hand.amplitude) and t[last][0] < run.hand.drive_until
+        if not driven and not run.saturated and run.rest_penetration > 0.0 and \
                 abs(run.rest_force_error) > force_tolerance:
             reasons.append(f'rendered force {run.rest_force:.4g} N at rest vs K·d = '
                            f'{kd:.4g} N ({run.rest_force_error * 100:+.1f} %)')
@@ -347,7 +370,7 @@ def _forced_fit(t, y, hand):
     if t.size == 0:
         return y
     cols = [np.ones_like(t)]
-    if hand.amplitude and hand.frequency:
+    if hand.amplitude and hand.frequency and t[0] < hand.drive_until:
         for h in range(1, HARMONICS + 1):
             w = 2.0 * math.pi * hand.frequency * h
             cols += [np.sin(w * t), np.cos(w * t)]

@@ -1,5 +1,7 @@
 """Simulated-hand tests of the passivity layer (issue #14): fivebar_analysis.haptic_sim."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -28,8 +30,35 @@ def test_a_1000_n_per_m_wall_at_1_khz_is_passive_for_every_hand(hand):
 
 
 @pytest.mark.parametrize('hand', HANDS, ids=IDS)
-def test_a_200_hz_in_loop_wall_is_passive_for_every_hand(hand):
-    check(hs.run_contact(hand, 100.0, 200.0, True, delay_samples=0))
+def test_a_300_n_per_m_wall_at_200_hz_in_loop_is_passive_for_every_hand(hand):
+    # the issue's 200 Hz goal on the in-loop path (haptic_loop_node: read, compute, write in
+    # one cycle, delay 0)
+    check(hs.run_contact(hand, 300.0, 200.0, True, delay_samples=0))
+
+
+def test_a_periodic_push_is_judged_on_the_free_response_after_the_drive_stops():
+    # The light lossless hand pushing at 8 Hz, near the contact's resonance (10.7 Hz on
+    # 0.066 kg at 300 N/m), bounces off the wall while driven: a forced response, not an
+    # instability. The drive stops, the contact rings down, and that is what is judged.
+    hand = HANDS[6]
+    assert hand.amplitude and hand.frequency == 8.0 and hand.mass == 0.05
+    run = hs.run_contact(hand, 300.0, 200.0, True, delay_samples=0)
+    stop = run.hand.drive_until
+    assert math.isfinite(stop) and run.time[-1] >= stop + hs.RING_DOWN - 0.01
+    driven = (run.time > 0.5) & (run.time < stop)
+    assert np.ptp(run.penetration[driven]) > 2e-3  # it did bounce while driven
+    assert np.min(run.penetration[driven]) < 0.0  # off the wall
+    check(run)
+    assert run.oscillation < 0.1 * np.ptp(run.penetration[driven])  # it rang down
+
+
+def test_an_oscillation_kept_up_after_the_drive_stops_is_still_caught():
+    # without the layer the 1 kHz, 1000 N/m wall is an energy source: the 8 Hz hand's contact
+    # does not ring down once the drive has stopped
+    run = hs.run_contact(HANDS[6], 1000.0, 1000.0, False, delay_samples=1)
+    assert run.time[-1] > run.hand.drive_until
+    assert not run.stable
+    assert 'sustained oscillation' in run.reason
 
 
 def test_without_the_layer_the_same_wall_oscillates_and_gives_energy():

@@ -42,7 +42,15 @@ it sends F_k − α·w with the damping that dissipates exactly the excess over 
     α = excess / (T·|w|²),  clipped to [0, max(F_k·w, 0)/|w|² + α_max]      (N·s/m):
 
 at most it cancels the part of F_k along the motion (the spring's release, which a reduction
-cannot destabilise) plus a bounded damper α_max. Prediction errors are not lost: the force
+cannot destabilise) plus a bounded damper α_max. Both the extrapolation and the cancellation
+need confirmed motion: the device moved by more than one count in the previous period as
+well. From rest, one count
+step in a period is not a velocity (the true motion may be a fraction of a count over many
+periods), and Δv from it would triple it: the PC then kicked the device with
+α·w ~ the whole spring force for one period at each count step, an energy source below the
+observer's resolution (found in a contact ringing down to rest with a deficit left: the
+actuators put out ~0.3 mJ/s while the observer, seeing whole counts, saw a tenth of it); at
+the first step only the bounded damper α_max acts. Prediction errors are not lost: the force
 actually held, PC included, is what the observer counts next, so a deficit left over is
 dissipated by the following cycles (and the PC keeps acting, also just outside a wall, until
 E ≥ 0 again). Hannaford and Ryu's original PC is the case d = 0 without the extrapolation,
@@ -225,16 +233,21 @@ class PassivityLayer:
         if self.enabled:
             d = self.delay_samples
             ax = ay = 0.0  # velocity change per period (extrapolation)
+            floor = self.velocity_floor
+            confirmed = False  # moving by more than one count in the previous period too
             if self.difference_velocity and have and self._dt_ok():
                 vx = (x - px) / self._dt_last
                 vy = (y - py) / self._dt_last
                 if self._have_v:
-                    ax = vx - self._vx
-                    ay = vy - self._vy
+                    ux, uy = self._vx, self._vy
+                    if ux * ux + uy * uy > floor * floor:
+                        confirmed = True
+                        ax = vx - ux
+                        ay = vy - uy
                 self._vx, self._vy, self._have_v = vx, vy, True
             else:
                 self._have_v = False
-            floor = self.velocity_floor
+                confirmed = True  # a measured velocity: no count steps to confirm
             moving = vx * vx + vy * vy > floor * floor  # more than one count a period
             period = self.period
             # the forces already computed but not yet held: predicted draw over their periods
@@ -255,7 +268,7 @@ class PassivityLayer:
                     alpha = excess / (period * w2)
                     # cancel at most what this force draws, plus a bounded damper
                     top = self.max_damping
-                    if draw > 0.0:
+                    if draw > 0.0 and confirmed:
                         top += draw / w2
                     alpha = top if alpha > top else alpha
                     vx, vy = wx, wy

@@ -70,6 +70,25 @@ def test_the_controller_dissipates_exactly_the_predicted_excess():
     assert layer.activations >= 3
 
 
+def test_a_count_step_from_rest_gets_the_bounded_damper_only():
+    # A contact at rest with a deficit left (E < 0) and the spring's force along +x: one count
+    # step from rest is no confirmed motion, so no extrapolation (w = v) and no cancellation of
+    # the spring's force, only the bounded damper (before: w = 3 v at d = 1 and the PC cut the
+    # whole force for a period at each count step, an energy source below one count). Motion
+    # confirmed over two periods gets the cancellation back.
+    period, count, f, alpha_max = 1e-3, 1.6e-5, 0.5, 1.0
+    layer = PassivityLayer(1.0 / period, 1, max_damping=alpha_max,
+                           velocity_floor=0.9 * count / period)
+    layer.energy = -1e-3
+    xs = [0.0] * 5 + [count, 2 * count, 3 * count]
+    sent = [fx for fx, _ in drive(layer, [(x, 0.0) for x in xs], [(f, 0.0)] * len(xs),
+                                  period=period)]
+    assert sent[:5] == [f] * 5  # at rest: silent
+    v = count / period
+    assert f - alpha_max * v * 1.000001 <= sent[5] < f  # the first step: the damper alone
+    assert sent[6] < 0.5 * f  # confirmed motion with a deficit: the spring's release is cut
+
+
 def test_the_damper_is_bounded_and_silent_below_the_floor():
     period = 1e-3
     layer = PassivityLayer(1.0 / period, 1, max_damping=2.0, velocity_floor=0.01)

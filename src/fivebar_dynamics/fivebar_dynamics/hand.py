@@ -10,9 +10,11 @@ point x₀ plus the force the user means to push with,
 
 along the push direction and across it (the impedance is isotropic). Ranges: mass 0.05–0.5 kg,
 stiffness 0–500 N/m, damping 0–5 N·s/m. ``F_push`` is constant or sinusoidal
-(``push + amplitude·sin(2π f t)``) along ``direction``. A hand that ``lets_go`` at contact
-pushes until the first sample in contact and then releases: from then on it exerts no force
-and its mass is gone (:meth:`Hand.holding`).
+(``push + amplitude·sin(2π f t)``) along ``direction``; the sinusoidal part may stop at
+``drive_until`` (s; the mean push goes on), so that what the contact does after the drive
+stops, its free response, can be told from the response the drive forces. A hand that
+``lets_go`` at contact pushes until the first sample in contact and then releases: from then
+on it exerts no force and its mass is gone (:meth:`Hand.holding`).
 
 The mass is not a force: it is added to the plant's end-effector point mass
 (:meth:`Hand.plant_params`), so the plant integrates it with the mechanism, exactly; for a
@@ -38,8 +40,9 @@ class Hand:
 
     ``mass`` (kg), ``stiffness`` (N/m), ``damping`` (N·s/m), ``push`` (N, the mean
     force along ``direction``, a unit vector in the base frame), ``amplitude`` (N) and
-    ``frequency`` (Hz) of a sinusoidal part, ``lets_go`` (release at the first contact) and a
-    ``name`` for tables. Validated on construction (ValueError naming the field).
+    ``frequency`` (Hz) of a sinusoidal part (until ``drive_until`` s), ``lets_go`` (release
+    at the first contact) and a ``name`` for tables. Validated on construction (ValueError
+    naming the field).
     """
 
     mass: float = 0.1
@@ -50,6 +53,7 @@ class Hand:
     amplitude: float = 0.0
     frequency: float = 0.0
     lets_go: bool = False
+    drive_until: float = math.inf
     name: str = ''
 
     def __post_init__(self):
@@ -65,6 +69,11 @@ class Hand:
                 raise ValueError(f'Hand.{key} must be finite (amplitude, frequency >= 0), '
                                  f'got {value!r}')
             object.__setattr__(self, key, value)
+        until = float(self.drive_until)
+        if not until >= 0.0:
+            raise ValueError(f'Hand.drive_until must be >= 0 (inf: no stop), '
+                             f'got {self.drive_until!r}')
+        object.__setattr__(self, 'drive_until', until)
         dx, dy = (float(v) for v in self.direction)
         norm = math.hypot(dx, dy)
         if not (math.isfinite(norm) and norm > 0.0):
@@ -94,7 +103,7 @@ class Hand:
 
     def push_force(self, t):
         """Return the push's magnitude at time ``t`` (s) along :attr:`direction` (N)."""
-        if self.amplitude:
+        if self.amplitude and t < self.drive_until:
             return self.push + self.amplitude * math.sin(2.0 * math.pi * self.frequency * t)
         return self.push
 

@@ -39,6 +39,19 @@ def test_sinusoidal_push():
     assert 'sin(4Hz)' in hand.name
 
 
+def test_the_sinusoidal_drive_stops_at_drive_until_and_the_mean_push_goes_on():
+    hand = Hand(push=0.5, amplitude=0.2, frequency=4.0, drive_until=1.0)
+    assert hand.push_force(1.0 / 16.0) == pytest.approx(0.7)
+    assert hand.push_force(1.0 + 1.0 / 16.0) == 0.5
+    assert hand.push_force(5.0) == 0.5
+    assert Hand(push=0.5, amplitude=0.2, frequency=4.0).push_force(1.0 + 1.0 / 16.0) == \
+        pytest.approx(0.7)
+    with pytest.raises(ValueError, match='drive_until'):
+        Hand(drive_until=-1.0)
+    with pytest.raises(ValueError, match='drive_until'):
+        Hand(drive_until=math.nan)
+
+
 def test_the_mass_rides_in_the_plant_unless_the_hand_lets_go():
     base = PlantParams()
     assert Hand(mass=0.3).plant_params(base).end_effector_mass == pytest.approx(
