@@ -61,6 +61,18 @@ def test_an_oscillation_kept_up_after_the_drive_stops_is_still_caught():
     assert 'sustained oscillation' in run.reason
 
 
+@pytest.mark.parametrize('delay', [0, 1])
+def test_the_observer_is_the_actuators_work_on_a_bouncing_contact(delay):
+    # Deep, fast bounces at 200 Hz (the 8 Hz hand, up to 7 mm into the wall): the observer at
+    # the joint port is the actuators' work exactly (no quantisation here: the true angles);
+    # at the end-effector port it missed ~0.6 mJ over the run (J changes within a period).
+    run = hs.run_contact(HANDS[6], 300.0, 200.0, True, delay_samples=delay, quantized=False)
+    assert np.max(run.penetration) > 4e-3
+    # energy[k] counts up to t_k, actuator_work[k] up to t_{k+1}
+    gap = run.energy[1:] + run.actuator_work[:-1]
+    assert np.max(np.abs(gap)) < 1e-9
+
+
 def test_without_the_layer_the_same_wall_oscillates_and_gives_energy():
     run = hs.run_contact(HANDS[0], 1000.0, 1000.0, False, delay_samples=1)
     assert not run.stable

@@ -148,7 +148,7 @@ class PassivityLayer:
                  'velocity_floor', 'energy', 'damping', 'activations',
                  'activations_per_second', '_fx', '_fy', '_head', '_px', '_py', '_have',
                  '_out_x', '_out_y', '_window_t0', '_window_count', 'difference_velocity',
-                 '_t_last', '_dt_last', '_vx', '_vy', '_have_v', )
+                 '_t_last', '_dt_last', '_vx', '_vy', '_have_v', '_tq1', '_tq2', '_pq1', '_pq2')
 
     def __init__(self, rate_hz=1000.0, delay_samples=0, max_damping=10.0, velocity_floor=0.0,
                  enabled=True, difference_velocity=True):
@@ -156,6 +156,8 @@ class PassivityLayer:
         self.difference_velocity = bool(difference_velocity)
         self._fx = [0.0] * (MAX_DELAY + 1)  # forces held, newest at _head (ring, in place)
         self._fy = [0.0] * (MAX_DELAY + 1)
+        self._tq1 = [0.0] * (MAX_DELAY + 1)  # the same forces as joint torques (N·m)
+        self._tq2 = [0.0] * (MAX_DELAY + 1)
         self.configure(rate_hz, delay_samples, max_damping, velocity_floor, enabled)
         self.reset()
 
@@ -184,9 +186,10 @@ class PassivityLayer:
 
     def reset(self):
         """Forget the history: E = 0, no force held, no previous position, counters zero."""
-        fx, fy = self._fx, self._fy
+        fx, fy, t1, t2 = self._fx, self._fy, self._tq1, self._tq2
         for i in range(len(fx)):
-            fx[i] = fy[i] = 0.0
+            fx[i] = fy[i] = t1[i] = t2[i] = 0.0
+        self._pq1 = self._pq2 = math.nan
         self._head = 0
         self._px = self._py = 0.0
         self._have = False
@@ -206,13 +209,17 @@ class PassivityLayer:
         self._have = False
         self._have_v = False
 
-    def force(self, t, x, y, vx, vy, fx, fy):
+    def force(self, t, x, y, vx, vy, fx, fy, q1=None, q2=None):
         """
         Observe the last period and return the scene force ``(fx, fy)`` (N) with the PC's.
 
         ``t`` (s) the sample time, ``x, y`` (m) the measured end-effector position, ``vx, vy``
         (m/s) its measured velocity, ``fx, fy`` (N) the scene's force for this sample (all
         finite floats). Call :meth:`applied` once the force law has scaled the total force.
+        With the motor angles ``q1, q2`` (rad) the observer counts the energy at the joint
+        port, −τ_{k−1−d}·(q_k − q_{k−1}) with the torques :meth:`applied` recorded (exact for
+        held torques: the hold is in torque, the end-effector force varies with J over the
+        period); without, at the end-effector port (first order in the motion per period).
         """
         fxs, fys = self._fx, self._fy
         n = MAX_DELAY + 1
@@ -223,10 +230,17 @@ class PassivityLayer:
             i = self._head - self.delay_samples
             if i < 0:
                 i += n
-            self.energy -= fxs[i] * (x - px) + fys[i] * (y - py)
+            p1 = self._pq1
+            if q1 is not None and p1 == p1:  # joint port (p1 NaN: no previous angles)
+                self.energy -= self._tq1[i] * (q1 - p1) + self._tq2[i] * (q2 - self._pq2)
+            else:
+                self.energy -= fxs[i] * (x - px) + fys[i] * (y - py)
             self._dt_last = t - self._t_last
         self._px = x
         self._py = y
+        if q1 is not None:
+            self._pq1 = q1
+            self._pq2 = q2
         self._t_last = t
         self._have = True
         alpha = 0.0
@@ -296,19 +310,28 @@ class PassivityLayer:
         period = self.period
         return 0.5 * period <= dt <= 2.0 * period
 
-    def applied(self, scale=1.0):
+    def applied(self, scale=1.0, jacobian=None):
         """
         Record the force the torques render this period: ``scale`` × the force returned.
 
         ``scale``: the force law's factor (singularity fade × torque limit; 0 when nothing was
-        rendered). The newest entry of the held-force ring.
+        rendered). The newest entry of the held-force ring; with the ``jacobian``
+        (j00, j01, j10, j11) the torques Jᵀ·F too (the joint-port observer).
         """
         head = self._head + 1
         if head > MAX_DELAY:
             head = 0
         self._head = head
-        self._fx[head] = scale * self._out_x
-        self._fy[head] = scale * self._out_y
+        fx = scale * self._out_x
+        fy = scale * self._out_y
+        self._fx[head] = fx
+        self._fy[head] = fy
+        if jacobian is None:
+            self._tq1[head] = self._tq2[head] = 0.0
+        else:
+            j00, j01, j10, j11 = jacobian
+            self._tq1[head] = j00 * fx + j10 * fy
+            self._tq2[head] = j01 * fx + j11 * fy
 
     def not_applied(self):
         """Record that no scene force is rendered this period (zero torque, a bad sample)."""

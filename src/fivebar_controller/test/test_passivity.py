@@ -13,6 +13,7 @@ from fivebar_controller.haptic_setup import HapticSetup, PASSIVITY_NOTE
 from fivebar_controller.params import node_spec
 from fivebar_controller.passivity import damping_bound, PassivityLayer, stiffness_cap
 from fivebar_kinematics import rig
+from fivebar_kinematics.kinematics import FiveBarKinematics
 
 
 def drive(layer, xs, forces, t0=0.0, period=1e-3, vs=None, scale=1.0):
@@ -42,6 +43,28 @@ def test_the_observer_is_the_exact_energy_of_the_held_forces(delay):
                     for k in range(1, n))
     assert layer.energy == pytest.approx(expected, rel=1e-12, abs=1e-15)
     assert layer.damping == 0.0 and layer.activations == 0
+
+
+def test_with_the_motor_angles_the_observer_counts_the_held_torques_at_the_joints():
+    # The hold is in torque: tau = J(q_k)^T F_k over the period while J changes with q. With
+    # q and J given, E = -sum tau_{k-1-d} . (q_k - q_{k-1}) exactly (the actuators' work),
+    # not the end-effector estimate F . dx (first order in the motion).
+    kin = FiveBarKinematics()
+    rng = random.Random(7)
+    q = np.array(kin.solve_inverse(np.array([0.04, 0.12])).motor_angles, dtype=float)
+    layer = PassivityLayer(200.0, 1, enabled=False)
+    torques, angles = [], []
+    for k in range(100):
+        x, y, jac = kin.point(q[0], q[1])[:3]
+        fx, fy = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        layer.force(k * 5e-3, x, y, 0.0, 0.0, fx, fy, q[0], q[1])
+        layer.applied(0.5, jac)
+        torques.append(0.5 * np.array(jac).reshape(2, 2).T @ (fx, fy))
+        angles.append(q.copy())
+        q = q + [rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02)]  # big steps: J varies
+    held = [np.zeros(2)] * 2 + torques  # held[k]: over [k-1, k] with d = 1
+    expected = -sum(held[k] @ (angles[k] - angles[k - 1]) for k in range(1, 100))
+    assert layer.energy == pytest.approx(expected, rel=1e-12, abs=1e-15)
 
 
 def test_the_observer_counts_what_the_force_law_rendered():
