@@ -25,8 +25,8 @@ passes them, with the Jacobian to :meth:`PassivityLayer.applied`) the observer c
 ΔE_k = −τ_{k−1−d}·(q_k − q_{k−1}), the actuators' work itself; the end-effector form above is
 its first-order estimate (on a contact bouncing 5–7 mm deep at 200 Hz it missed ~0.6 mJ over a
 run, as much as the energy criterion's tolerance). The observer is E_k = E_{k−1} + ΔE_k (J),
-computed from the measured (encoder) positions, so it is exact up to the encoder's quantisation (for a constant force the sum
-telescopes: the error is one count times the force, it does not accumulate; a force that
+computed from the measured (encoder) positions, so it is exact up to the encoder's
+quantisation (for a constant force the sum telescopes: the error is one count times the force, it does not accumulate; a force that
 changes at every count, a PC chattering on noise, does accumulate it: hence the velocity
 floor below). The force counted is the one
 the torques render (after the singularity fade and the torque limit, :meth:`applied`),
