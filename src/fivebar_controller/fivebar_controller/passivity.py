@@ -18,20 +18,19 @@ force F_{k−1−d}, and the energy that flowed into the environment over that i
 
     ΔE_k = −F_{k−1−d} · (x_k − x_{k−1})          (J; x the end-effector position, m)
 
-whatever the motion within the interval: no velocity estimate and no rectangle rule are
-involved. Exactly so at the joint port: what is held is the torque τ = Jᵀ(q_k)·F_k, and the
-end-effector force varies with J over the period, so given the motor angles (the controller
-passes them, with the Jacobian to :meth:`PassivityLayer.applied`) the observer counts
-ΔE_k = −τ_{k−1−d}·(q_k − q_{k−1}), the actuators' work itself; the end-effector form above is
-its first-order estimate (on a contact bouncing 5–7 mm deep at 200 Hz it missed ~0.6 mJ over a
-run, as much as the energy criterion's tolerance). The observer is E_k = E_{k−1} + ΔE_k (J),
-computed from the measured (encoder) positions, so it is exact up to the encoder's
-quantisation (for a constant force the sum telescopes: the error is one count times the force, it does not accumulate; a force that
-changes at every count, a PC chattering on noise, does accumulate it: hence the velocity
-floor below). The force counted is the one
-the torques render (after the singularity fade and the torque limit, :meth:`applied`),
-including the PC's own damping force: what the PC does is observed as well, so a PC force
-that a delay or noise turned into a source is caught by the next cycles.
+whatever the motion within the interval: no velocity estimate and no rectangle rule are involved.
+Exactly so at the joint port: what is held is the torque τ = Jᵀ(q_k)·F_k, and the end-effector
+force varies with J over the period, so given the motor angles (the controller passes them, with
+the Jacobian to :meth:`PassivityLayer.applied`) the observer counts ΔE_k = −τ_{k−1−d}·(q_k −
+q_{k−1}), the actuators' work itself; the end-effector form above is its first-order estimate (on a
+contact bouncing 5–7 mm deep at 200 Hz it missed ~0.6 mJ over a run, as much as the energy
+criterion's tolerance). The observer is E_k = E_{k−1} + ΔE_k (J), computed from the measured
+(encoder) positions, so it is exact up to the encoder's quantisation (for a constant force the sum
+telescopes: the error is one count times the force, it does not accumulate; a force that changes at
+every count, a PC chattering on noise, does accumulate it: hence the velocity floor below). The
+force counted is the one the torques render (after the singularity fade and the torque limit,
+:meth:`applied`), including the PC's own damping force: what the PC does is observed as well, so a
+PC force that a delay or noise turned into a source is caught by the next cycles.
 
 The controller, with the hold and the delay made explicit as well. The force F_k computed now
 is held over [t_{k+d}, t_{k+d+1}], after the d forces already computed. The PC predicts what
