@@ -828,7 +828,7 @@ class FiveBarController:
             vx = vy = 0.0
         fx, fy, depth = self.scene.render_xy(x, y, vx, vy)
         layer = self.passivity
-        fx, fy = layer.force(t, x, y, vx, vy, fx, fy)  # observer (+ damping when on)
+        fx, fy = layer.force(t, x, y, vx, vy, fx, fy, q1, q2)  # observer (+ damping when on)
         c0, c1 = self._force1, self._force2
         if c0 != 0.0 or c1 != 0.0:
             t0 = self._force_t0
@@ -857,7 +857,7 @@ class FiveBarController:
                 return self._refused(step, _LAZY_BAD_BIAS)
         tau1, tau2, scale, s_sing, s_lim, near, refused = force.law(jac, measures, f0, f1,
                                                                     b0, b1)
-        layer.applied(0.0 if refused else scale)
+        layer.applied(0.0 if refused else scale, jac)
         if refused:  # the 'refuse' policy near a singularity: zeros, as ForceOutput's
             step.force_rendered_x = step.force_rendered_y = 0.0
         else:
