@@ -36,7 +36,7 @@ import sys
 import time
 
 from fivebar_analysis import excitation as ex
-from fivebar_bringup import bagio
+from fivebar_bringup import bagio, cli
 from fivebar_bringup.record_session import BagSink, default_output, SessionRecorder
 import numpy as np
 
@@ -78,12 +78,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _pair(text):
     try:
-        values = [float(v) for v in text.split(',')]
+        return cli.parse_pair(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f'expected two angles T1,T2 in rad, got {text!r}')
-    if len(values) != 2 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f'expected two angles T1,T2 in rad, got {text!r}')
-    return tuple(values)
+        raise argparse.ArgumentTypeError(
+            f'expected two angles T1,T2 in rad, got {text!r}') from None
 
 
 def parse_args(argv):

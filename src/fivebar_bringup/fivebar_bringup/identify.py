@@ -33,7 +33,7 @@ from pathlib import Path
 import sys
 
 from fivebar_analysis import identification as ident
-from fivebar_bringup import bagio
+from fivebar_bringup import bagio, cli
 from fivebar_bringup.bagio import SessionError
 from fivebar_dynamics.plant import PlantParams
 from fivebar_dynamics.regressor import UNITS
@@ -77,12 +77,10 @@ class Refused(Exception):
 
 def _gravity(text):
     try:
-        values = [float(v) for v in text.replace(' ', '').split(',')]
+        values = cli.parse_pair(text.replace(' ', ''))
     except ValueError:
-        values = []
-    if len(values) != 2 or not all(np.isfinite(values)):
-        raise Refused(f'--gravity-direction must be two numbers GX,GY, got {text!r}')
-    return None if values == [0.0, 0.0] else tuple(values)
+        raise Refused(f'--gravity-direction must be two numbers GX,GY, got {text!r}') from None
+    return None if values == (0.0, 0.0) else values
 
 
 def nominal_params(args):
@@ -186,16 +184,8 @@ def run(args, say):
 
 def main(argv=None):
     """Identify the bag; 0 on success, 2 with one line on stderr for bad input or refusal."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        from rclpy.utilities import remove_ros_args
-        argv = remove_ros_args(args=[NAME] + argv)[1:]
-    except ImportError:  # pragma: no cover - rclpy is there wherever ROS is
-        pass
-    args = parse_args(argv)
-
-    def say(line):
-        print(f'{NAME}: {line}', flush=True)
+    args = parse_args(cli.tool_argv(NAME, argv))
+    say = cli.progress(NAME)
 
     try:
         result, out = run(args, say)

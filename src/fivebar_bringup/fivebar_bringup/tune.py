@@ -30,6 +30,7 @@ import os
 import sys
 
 from fivebar_analysis import tuning
+from fivebar_bringup import cli
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
 
@@ -110,16 +111,8 @@ def header(result, source, model):
 
 def main(argv=None):
     """Tune; 0 on success, 2 with one line on stderr for bad input or no result."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        from rclpy.utilities import remove_ros_args
-        argv = remove_ros_args(args=[NAME] + argv)[1:]
-    except ImportError:  # pragma: no cover - rclpy is there wherever ROS is
-        pass
-    args = parse_args(argv)
-
-    def say(line):
-        print(line if line.startswith(f'{NAME}:') else f'{NAME}: {line}', flush=True)
+    args = parse_args(cli.tool_argv(NAME, argv))
+    say = cli.progress(NAME)
 
     try:
         if not (math.isfinite(args.duration) and 1.0 <= args.duration <= 60.0):
