@@ -19,7 +19,6 @@ import argparse
 import math
 import os
 import sys
-import time
 
 from fivebar_analysis import gain_study
 from fivebar_analysis.offline import Run, simulate_step
@@ -28,6 +27,9 @@ from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
 from fivebar_testing import harness as testing
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # stepkit, beside this
+import stepkit  # noqa: E402,I100
 
 
 def ros_node_parameters(config, rate_hz=rig.RATE_HZ, plant_overrides=None):
@@ -108,34 +110,13 @@ def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
             depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.VOLATILE))
 
+        start = stepkit.take_target(
+            node, pub, states, target, procs, timeout, log,
+            lambda n: f'ROS graph up (domain {domain}): {n} controller states so far')
+
         def logs():
-            return '\n'.join(f'--- {p.name}\n{p.log()[-3000:]}' for p in procs)
+            return stepkit.proc_logs(procs)
 
-        def spin(seconds):
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                rclpy.spin_once(node, timeout_sec=0.01)
-
-        if not testing.spin_until(node, lambda: len(states) > 20, timeout, interval=0.01):
-            raise RuntimeError(f'the graph did not come up in {timeout:g} s\n{logs()}')
-        log(f'ROS graph up (domain {domain}): {len(states)} controller states so far')
-
-        def first_with_target():
-            for i, m in enumerate(states):
-                if abs(m.target.x - target[0]) < 1e-9 and abs(m.target.y - target[1]) < 1e-9:
-                    return i
-            return None
-
-        msg = PointStamped()
-        msg.header.frame_id = 'fivebar_base'
-        msg.point.x, msg.point.y = float(target[0]), float(target[1])
-        deadline = time.monotonic() + 15.0
-        while first_with_target() is None and time.monotonic() < deadline:
-            pub.publish(msg)
-            spin(0.5)
-        start = first_with_target()
-        if start is None:
-            raise RuntimeError(f'the controller never took the target\n{logs()}')
         s0 = states[start].header.stamp
 
         def recorded():

@@ -21,7 +21,6 @@ import datetime
 import math
 import os
 import sys
-import time
 
 from fivebar_analysis.offline import Run, simulate_step
 from fivebar_controller.pid import PidConfig
@@ -30,6 +29,9 @@ from fivebar_kinematics import rig
 from fivebar_testing import harness as testing
 import numpy as np
 import yaml
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # stepkit, beside this
+import stepkit  # noqa: E402,I100
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TUNED = os.path.normpath(os.path.join(HERE, '..', '..', 'fivebar_controller', 'config',
@@ -131,30 +133,13 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
             depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.VOLATILE))
 
+        start = stepkit.take_target(
+            node, pub, states, target, procs, timeout, log,
+            lambda n: f'graph up (domain {domain}): {n} controller states so far')
+
         def logs():
-            return '\n'.join(f'--- {p.name}\n{p.log()[-3000:]}' for p in procs)
+            return stepkit.proc_logs(procs)
 
-        if not testing.spin_until(node, lambda: len(states) > 20, timeout, interval=0.01):
-            raise RuntimeError(f'the graph did not come up in {timeout:g} s\n{logs()}')
-        log(f'graph up (domain {domain}): {len(states)} controller states so far')
-
-        def first_with_target():
-            for i, m in enumerate(states):
-                if abs(m.target.x - target[0]) < 1e-9 and abs(m.target.y - target[1]) < 1e-9:
-                    return i
-            return None
-
-        msg = PointStamped()
-        msg.header.frame_id = 'fivebar_base'
-        msg.point.x, msg.point.y = float(target[0]), float(target[1])
-        deadline = time.monotonic() + 15.0
-        while first_with_target() is None and time.monotonic() < deadline:
-            pub.publish(msg)
-            testing.spin_until(node, lambda: first_with_target() is not None, 0.5,
-                               interval=0.01)
-        start = first_with_target()
-        if start is None:
-            raise RuntimeError(f'the controller never took the target\n{logs()}')
         t0 = _stamp(states[start])
         if not testing.spin_until(node, lambda: _stamp(states[-1]) - t0 >= duration,
                                   duration * 3.0 + 10.0, interval=0.01):
