@@ -25,7 +25,6 @@ from fivebar_analysis.offline import Run, simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
-from fivebar_testing import harness as testing
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # stepkit, beside this
@@ -44,9 +43,7 @@ def ros_node_parameters(config, rate_hz=rig.RATE_HZ, plant_overrides=None):
     return hardware, controller
 
 
-def _stamp(msg):
-    """Return a message's header stamp in seconds."""
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+_stamp = stepkit.stamp
 
 
 def _states_to_run(states, config, target, start_angles, desired_angles, rate_hz, label):
@@ -82,61 +79,19 @@ def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
     when the graph does not come up or the target is not taken.
     """
     from fivebar_kinematics.kinematics import FiveBarKinematics
-    from fivebar_msgs.msg import ControllerState
-    from geometry_msgs.msg import PointStamped
-    import rclpy
-    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-    from sensor_msgs.msg import JointState
 
-    domain = testing.setup_test_domain()
-    env = testing.ros_env(domain)
     hw_params, pid_params = ros_node_parameters(config, rate_hz, plant_overrides)
-    procs = [testing.NodeProcess(), testing.NodeProcess(), testing.NodeProcess()]
-    states = []
     joint_stamps = []
-    node = None
-    rclpy.init()
-    try:
-        procs[0].start('fivebar_daq', 'fake_hardware_node', params=hw_params, env=env)
-        procs[1].start('fivebar_kinematics', 'kinematics_node', env=env)
-        procs[2].start('fivebar_controller', 'pid_controller_node', params=pid_params, env=env)
-        node = rclpy.create_node('gain_study_ros_run')
-        node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
-                                 QoSProfile(depth=1000))
-        node.create_subscription(JointState, '/joint_states',
-                                 lambda m: joint_stamps.append(_stamp(m)),
-                                 QoSProfile(depth=1000))
-        pub = node.create_publisher(PointStamped, '/fivebar/target', QoSProfile(
-            depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-            durability=QoSDurabilityPolicy.VOLATILE))
-
-        start = stepkit.take_target(
-            node, pub, states, target, procs, timeout, log,
-            lambda n: f'ROS graph up (domain {domain}): {n} controller states so far')
-
-        def logs():
-            return stepkit.proc_logs(procs)
-
-        s0 = states[start].header.stamp
-
-        def recorded():
-            last = states[-1].header.stamp
-            return (last.sec - s0.sec) + 1e-9 * (last.nanosec - s0.nanosec) >= duration
-
-        log(f'target taken; recording {duration:g} s of /fivebar/controller_state')
-        if not testing.spin_until(node, recorded, duration * 3.0 + 10.0, interval=0.01):
-            raise RuntimeError(f'recording did not reach {duration:g} s\n{logs()}')
-        for proc in procs:
-            if not proc.alive():
-                raise RuntimeError(f'{proc.name} died during the run\n{logs()}')
-        pre = states[start - 1] if start > 0 else states[start]
-        recorded_states = list(states[start:])
-    finally:
-        for proc in reversed(procs):
-            proc.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    pre, recorded_states = stepkit.run_step(
+        [lambda proc, env: proc.start('fivebar_daq', 'fake_hardware_node', params=hw_params,
+                                      env=env),
+         lambda proc, env: proc.start('fivebar_kinematics', 'kinematics_node', env=env),
+         lambda proc, env: proc.start('fivebar_controller', 'pid_controller_node',
+                                      params=pid_params, env=env)],
+        'gain_study_ros_run', lambda m: joint_stamps.append(_stamp(m)), target, duration,
+        timeout, log,
+        lambda domain, n: f'ROS graph up (domain {domain}): {n} controller states so far',
+        taken_line=f'target taken; recording {duration:g} s of /fivebar/controller_state')
     kin = FiveBarKinematics()
     start_angles = tuple(pre.measured)
     desired_angles = tuple(kin.inverse(target))

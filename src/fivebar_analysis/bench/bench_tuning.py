@@ -26,7 +26,6 @@ from fivebar_analysis.offline import Run, simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
-from fivebar_testing import harness as testing
 import numpy as np
 import yaml
 
@@ -80,8 +79,7 @@ def offline_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, plant=None)
                          controller_options=options, label='offline')
 
 
-def _stamp(msg):
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+_stamp = stepkit.stamp
 
 
 def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, timeout=60.0,
@@ -100,61 +98,26 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
     RuntimeError with the logs when the graph does not come up or the target is not taken.
     """
     from fivebar_kinematics.kinematics import FiveBarKinematics
-    from fivebar_msgs.msg import ControllerState
-    from geometry_msgs.msg import PointStamped
-    import rclpy
-    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-    from sensor_msgs.msg import JointState
 
-    domain = testing.setup_test_domain()
-    env = testing.ros_env(domain)
     hw = {'rate_hz': rig.RATE_HZ, 'torque_limit': rig.TORQUE_LIMIT, **(hardware or {})}
     ctrl = {'torque_limit': rig.TORQUE_LIMIT, **params}
-    procs = [testing.NodeProcess(), testing.NodeProcess()]
-    states = []
     efforts = []  # (stamp, effort1, effort2) of /joint_states: the torques the DAQ applied
-    node = None
-    rclpy.init()
-    try:
-        procs[0].start('fivebar_daq', 'fake_hardware_node', params=hw, env=env)
+
+    def controller(proc, env):
         if params_file is None:
-            procs[1].start('fivebar_controller', 'pid_controller_node', params=ctrl, env=env)
+            proc.start('fivebar_controller', 'pid_controller_node', params=ctrl, env=env)
         else:
-            procs[1].start('fivebar_controller', 'pid_controller_node', env=env,
-                           args=['--ros-args', '--params-file', os.path.abspath(params_file)])
-        node = rclpy.create_node('bench_tuning_graph_run')
-        node.create_subscription(ControllerState, '/fivebar/controller_state', states.append,
-                                 QoSProfile(depth=1000))
-        node.create_subscription(
-            JointState, '/joint_states',
-            lambda m: efforts.append((_stamp(m), *tuple(m.effort)[:2])) if len(m.effort) >= 2
-            else None, QoSProfile(depth=1000))
-        pub = node.create_publisher(PointStamped, '/fivebar/target', QoSProfile(
-            depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
-            durability=QoSDurabilityPolicy.VOLATILE))
+            proc.start('fivebar_controller', 'pid_controller_node', env=env,
+                       args=['--ros-args', '--params-file', os.path.abspath(params_file)])
 
-        start = stepkit.take_target(
-            node, pub, states, target, procs, timeout, log,
-            lambda n: f'graph up (domain {domain}): {n} controller states so far')
-
-        def logs():
-            return stepkit.proc_logs(procs)
-
-        t0 = _stamp(states[start])
-        if not testing.spin_until(node, lambda: _stamp(states[-1]) - t0 >= duration,
-                                  duration * 3.0 + 10.0, interval=0.01):
-            raise RuntimeError(f'recording did not reach {duration:g} s\n{logs()}')
-        for proc in procs:
-            if not proc.alive():
-                raise RuntimeError(f'{proc.name} died during the run\n{logs()}')
-        pre = states[start - 1] if start > 0 else states[start]
-        recorded = [m for m in states[start:] if _stamp(m) - t0 <= duration + 1e-9]
-    finally:
-        for proc in reversed(procs):
-            proc.close()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    pre, states = stepkit.run_step(
+        [lambda proc, env: proc.start('fivebar_daq', 'fake_hardware_node', params=hw, env=env),
+         controller], 'bench_tuning_graph_run',
+        lambda m: efforts.append((_stamp(m), *tuple(m.effort)[:2])) if len(m.effort) >= 2
+        else None, target, duration, timeout, log,
+        lambda domain, n: f'graph up (domain {domain}): {n} controller states so far')
+    t0 = _stamp(states[0])
+    recorded = [m for m in states if _stamp(m) - t0 <= duration + 1e-9]
     config, _ = _config_and_options(params)
     t = np.array([_stamp(m) for m in recorded]) - t0
 
