@@ -25,14 +25,19 @@ def hardware(plant=None, noise=NOISE, delay=0, seed=1):
     return hw
 
 
+def run_session(cfg, run_options=None, **hardware_options):
+    """Run ``cfg`` offline on :func:`hardware` (``hardware_options``); always close the rig."""
+    hw = hardware(**hardware_options)
+    try:
+        return ex.run_offline(cfg, hw, **(run_options or {}))
+    finally:
+        hw.close()
+
+
 @pytest.fixture(scope='module')
 def default_run():
     """One default 30 s session (multisine, Schroeder phases) on the noisy flat rig."""
-    hw = hardware()
-    try:
-        return ex.run_offline(ex.SessionConfig(), hw)
-    finally:
-        hw.close()
+    return run_session(ex.SessionConfig())
 
 
 # --------------------------------------------------------------------------- signals
@@ -162,11 +167,7 @@ def test_session_spectrum_rich_up_to_20_hz(default_run):
 
 def test_guard_aborts_ramps_out_and_returns_home():
     cfg = ex.SessionConfig(duration=20.0, max_excursion=0.06)
-    hw = hardware()
-    try:
-        r = ex.run_offline(cfg, hw)
-    finally:
-        hw.close()
+    r = run_session(cfg)
     s = r.session
     assert s.outcome.startswith('aborted: theta'), s.outcome
     assert 'from the centre' in s.reason
@@ -182,11 +183,7 @@ def test_guard_aborts_ramps_out_and_returns_home():
 
 def test_halt_zeroes_torque_and_waits_for_rest():
     cfg = ex.SessionConfig(duration=20.0)
-    hw = hardware()
-    try:
-        r = ex.run_offline(cfg, hw, halt_at=8.0)
-    finally:
-        hw.close()
+    r = run_session(cfg, {'halt_at': 8.0})
     s = r.session
     assert s.outcome == 'halted: e-stop'
     after = r.t >= 8.0
@@ -201,11 +198,7 @@ def test_halt_zeroes_torque_and_waits_for_rest():
 def test_session_tolerates_feedback_delay(delay):
     """20 and 40 ms of extra delay (a loaded machine's DDS) still complete and end at home."""
     cfg = ex.SessionConfig(duration=15.0)
-    hw = hardware(delay=delay)
-    try:
-        r = ex.run_offline(cfg, hw)
-    finally:
-        hw.close()
+    r = run_session(cfg, delay=delay)
     s = r.session
     assert s.excite_elapsed == pytest.approx(cfg.duration, abs=0.01), s.outcome
     assert s.finished
@@ -218,11 +211,7 @@ def test_session_tolerates_feedback_delay(delay):
 def test_gravity_posture_sweep_on_a_standing_rig():
     plant = PlantParams(gravity_direction=(0.0, -1.0))
     cfg = ex.SessionConfig(duration=20.0, posture_sweep=0.15, posture_period=10.0)
-    hw = hardware(plant=plant)
-    try:
-        r = ex.run_offline(cfg, hw)
-    finally:
-        hw.close()
+    r = run_session(cfg, plant=plant)
     s = r.session
     assert s.outcome == 'complete', s.outcome
     assert s.at_home
@@ -246,11 +235,7 @@ def test_other_plants_stay_inside(scale):
                         coulomb_friction=tuple(scale * c for c in d.coulomb_friction),
                         static_friction=tuple(scale * c for c in d.static_friction))
     cfg = ex.SessionConfig(duration=15.0)
-    hw = hardware(plant=plant)
-    try:
-        r = ex.run_offline(cfg, hw)
-    finally:
-        hw.close()
+    r = run_session(cfg, plant=plant)
     assert r.session.outcome == 'complete', r.session.outcome
     excite = r.phase == 'excite'
     assert np.all(np.abs(r.q[excite] - cfg.centre) <= cfg.max_excursion)
