@@ -44,6 +44,24 @@ def lines(text, prefix='excite: '):
     return [line for line in text.splitlines() if line.startswith(prefix)]
 
 
+def excite_until_exciting(daq, tool, bag, *args):
+    """Start the fake hardware and excite with ``args``; wait for the excitation phase."""
+    daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
+    assert daq.wait_for_log('active', timeout=60), daq.log()
+    run_excite(tool, bag, *args)
+
+    def exciting():
+        # a progress line of the excitation phase with a real torque
+        return any(line.startswith('excite: excite') and '%' in line
+                   and 'peak torque 0.0000' not in line for line in lines(tool.log()))
+    assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+
+
+def stop_lines(log):
+    """Return the tool's ``excite: stopped:`` lines."""
+    return [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+
+
 @pytest.fixture(scope='module')
 def session(tmp_path_factory):
     """One default 30 s excitation against fake_hardware_node; returns (rc, log, bag path)."""
@@ -150,15 +168,7 @@ def test_estop_during_the_session_stops_it_at_rest(tmp_path):
     from std_srvs.srv import Trigger
     bag = tmp_path / 'estop'
     with testing.NodeProcess() as daq, testing.NodeProcess() as tool:
-        daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
-        assert daq.wait_for_log('active', timeout=60), daq.log()
-        run_excite(tool, bag, '--duration', '20')
-        # the excitation phase runs: a progress line of it with a real torque
-
-        def exciting():
-            return any(line.startswith('excite: excite') and '%' in line
-                       and 'peak torque 0.0000' not in line for line in lines(tool.log()))
-        assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+        excite_until_exciting(daq, tool, bag, '--duration', '20')
         rclpy.init()
         node = rclpy.create_node('excite_test_estop')
         try:
@@ -173,7 +183,7 @@ def test_estop_during_the_session_stops_it_at_rest(tmp_path):
         log = tool.log()
         assert rc == 3, log
         assert time.monotonic() - stopped_at < 30
-        stop = [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+        stop = stop_lines(log)
         assert len(stop) == 1 and ('e-stop' in stop[0] or 'not applied' in stop[0]), log
         assert daq.stop() == 0, daq.log()
         assert OUTPUTS_SAFE in daq.log()
@@ -245,14 +255,7 @@ def test_stale_joint_states_stop_the_session(tmp_path):
     testing.setup_test_domain()
     bag = tmp_path / 'stale'
     with testing.NodeProcess() as daq, testing.NodeProcess() as tool:
-        daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
-        assert daq.wait_for_log('active', timeout=60), daq.log()
-        run_excite(tool, bag, '--duration', '20', '--stale', '1')
-
-        def exciting():
-            return any(line.startswith('excite: excite') and '%' in line
-                       and 'peak torque 0.0000' not in line for line in lines(tool.log()))
-        assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+        excite_until_exciting(daq, tool, bag, '--duration', '20', '--stale', '1')
         os.killpg(daq.pid, signal.SIGSTOP)     # the node only: its loop has a group of its own
         try:
             rc = wait_exit(tool, 60)
@@ -261,7 +264,7 @@ def test_stale_joint_states_stop_the_session(tmp_path):
         log = tool.log()
         assert rc == 3, log
         assert any('halt: /joint_states stale' in line for line in lines(log)), log
-        stop = [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+        stop = stop_lines(log)
         assert len(stop) == 1 and 'stale' in stop[0], log
         assert daq.stop() == 0, daq.log()
         assert OUTPUTS_SAFE in daq.log()
@@ -278,21 +281,14 @@ def test_sigint_ramps_out_and_returns_home(tmp_path):
     testing.setup_test_domain()
     bag = tmp_path / 'sigint'
     with testing.NodeProcess() as daq, testing.NodeProcess() as tool:
-        daq.start('fivebar_daq', 'fake_hardware_node', params=FAKE)
-        assert daq.wait_for_log('active', timeout=60), daq.log()
-        run_excite(tool, bag, '--duration', '20')
-
-        def exciting():
-            return any(line.startswith('excite: excite') and '%' in line
-                       and 'peak torque 0.0000' not in line for line in lines(tool.log()))
-        assert testing.wait_for(exciting, 90, interval=0.2), tool.log()
+        excite_until_exciting(daq, tool, bag, '--duration', '20')
         os.killpg(tool.pid, signal.SIGINT)
         rc = wait_exit(tool, 60)
         log = tool.log()
         assert rc == 3, log
         assert any('SIGINT: stopping the excitation, returning home' in line
                    for line in lines(log)), log
-        stop = [line for line in log.splitlines() if line.startswith('excite: stopped:')]
+        stop = stop_lines(log)
         assert len(stop) == 1 and 'SIGINT received' in stop[0] and 'at rest at home' in stop[0]
         assert daq.stop() == 0, daq.log()
     data = bagio.read_session(bag, required=(bagio.JOINT_STATES,))
