@@ -10,18 +10,15 @@ controller inactive meanwhile) the lifecycle activation succeeds.
 
 import datetime
 import subprocess
-import threading
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from fivebar_controller.commissioning import check_commissioning, FORMAT_KEY, FORMAT_VERSION
 from fivebar_controller.params import CONTROLLER_SPEC
 from fivebar_testing import harness as testing
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 import yaml
 
 CONTROLLER = 'pid_controller_node'
@@ -89,32 +86,21 @@ def test_home_and_variables_are_expanded(tmp_path, monkeypatch):
 
 
 # --------------------------------------------------------------------------- the node
-class Probe:
+class Probe(testing.SpunClient):
     """An rclpy node in a thread: lifecycle calls and the controller's /diagnostics."""
 
     def __init__(self):
-        testing.setup_test_domain()
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('gate_probe', context=self.context)
-        self.lock = threading.Lock()
-        self.statuses = []
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        super().__init__('gate_probe')
         self.change = self.node.create_client(ChangeState, f'/{CONTROLLER}/change_state')
         self.get = self.node.create_client(GetState, f'/{CONTROLLER}/get_state')
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self.start_spinning()
 
-    def _spin(self):
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def _on_diag(self, msg):
+    @property
+    def statuses(self):
+        """Return the controller's /diagnostics statuses so far."""
         with self.lock:
-            self.statuses += [s for s in msg.status if s.name.startswith(CONTROLLER)]
+            return [s for array in self.diagnostics for s in array.status
+                    if s.name.startswith(CONTROLLER)]
 
     def call(self, client, request, timeout=20.0):
         assert client.wait_for_service(timeout_sec=timeout), client.srv_name
@@ -138,18 +124,11 @@ class Probe:
         found = []
 
         def seen():
-            with self.lock:
-                found[:] = [s for s in self.statuses if s.level == DiagnosticStatus.ERROR
-                            and all(w in s.message for w in words)]
+            found[:] = [s for s in self.statuses if s.level == DiagnosticStatus.ERROR
+                        and all(w in s.message for w in words)]
             return bool(found)
         testing.wait_for(seen, timeout)
         return found[-1] if found else None
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2.0)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
 @pytest.fixture
