@@ -21,7 +21,7 @@ import os
 import sys
 
 from fivebar_analysis import gain_study
-from fivebar_analysis.offline import Run, simulate_step
+from fivebar_analysis.offline import simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
@@ -44,26 +44,6 @@ def ros_node_parameters(config, rate_hz=rig.RATE_HZ, plant_overrides=None):
 
 
 _stamp = stepkit.stamp
-
-
-def _states_to_run(states, config, target, start_angles, desired_angles, rate_hz, label):
-    """Convert recorded ControllerState messages (target already set) into a :class:`Run`."""
-    t = np.array([_stamp(m) for m in states])
-    t = t - t[0]
-
-    def pairs(get):
-        return np.array([get(m) for m in states], dtype=float)
-
-    return Run(label=label, config=config, target=tuple(target),
-               start_angles=tuple(start_angles), desired_angles=tuple(desired_angles),
-               rate_hz=rate_hz, t=t,
-               q=pairs(lambda m: m.measured), qd=pairs(lambda m: m.velocity),
-               desired=pairs(lambda m: m.desired), error=pairs(lambda m: m.error),
-               torque=pairs(lambda m: m.torque), voltage=pairs(lambda m: m.voltage),
-               saturated=np.array([list(m.saturated) for m in states], dtype=bool),
-               end_effector=pairs(lambda m: (m.end_effector.x, m.end_effector.y)),
-               cartesian_error=pairs(lambda m: (m.cartesian_error.x, m.cartesian_error.y)),
-               source='ros')
 
 
 def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
@@ -95,8 +75,8 @@ def ros_run(config, target=rig.THESIS_STEP_TARGET, duration=rig.RUN_DURATION,
     kin = FiveBarKinematics()
     start_angles = tuple(pre.measured)
     desired_angles = tuple(kin.inverse(target))
-    run = _states_to_run(recorded_states, config, target, start_angles, desired_angles, rate_hz,
-                         'ROS transport')
+    run = stepkit.states_to_run(recorded_states, config, target, start_angles, desired_angles,
+                                rate_hz, 'ROS transport')
     keep = run.t <= duration + 1e-9
     for name in ('t', 'q', 'qd', 'desired', 'error', 'torque', 'voltage', 'saturated',
                  'end_effector', 'cartesian_error'):

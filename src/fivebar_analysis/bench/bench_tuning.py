@@ -22,7 +22,7 @@ import math
 import os
 import sys
 
-from fivebar_analysis.offline import Run, simulate_step
+from fivebar_analysis.offline import simulate_step
 from fivebar_controller.pid import PidConfig
 from fivebar_dynamics.plant import PlantParams
 from fivebar_kinematics import rig
@@ -119,22 +119,10 @@ def graph_run(params, target=rig.THESIS_STEP_TARGET, duration=4.0, log=print, ti
     t0 = _stamp(states[0])
     recorded = [m for m in states if _stamp(m) - t0 <= duration + 1e-9]
     config, _ = _config_and_options(params)
-    t = np.array([_stamp(m) for m in recorded]) - t0
-
-    def pairs(get):
-        return np.array([get(m) for m in recorded], dtype=float)
-
-    run = Run(label='ROS graph', config=config, target=tuple(target),
-              start_angles=tuple(pre.measured),
-              desired_angles=tuple(FiveBarKinematics().inverse(target)), rate_hz=rig.RATE_HZ,
-              t=t, q=pairs(lambda m: m.measured), qd=pairs(lambda m: m.velocity),
-              desired=pairs(lambda m: m.desired), error=pairs(lambda m: m.error),
-              torque=pairs(lambda m: m.torque), voltage=pairs(lambda m: m.voltage),
-              saturated=np.array([list(m.saturated) for m in recorded], dtype=bool),
-              end_effector=pairs(lambda m: (m.end_effector.x, m.end_effector.y)),
-              cartesian_error=pairs(lambda m: (m.cartesian_error.x, m.cartesian_error.y)),
-              source='ros')
-    gaps = np.diff(t)
+    run = stepkit.states_to_run(recorded, config, target, tuple(pre.measured),
+                                tuple(FiveBarKinematics().inverse(target)), rig.RATE_HZ,
+                                'ROS graph')
+    gaps = np.diff(run.t)
     expected = int(round(duration * rig.RATE_HZ)) + 1
     # from the second period on: the sample at t0 carries the answer to the last sample
     # before the target (zero torque, no target yet)

@@ -10,7 +10,9 @@ every process is stopped on the way out. On the test harness (:mod:`fivebar_test
 
 import time
 
+from fivebar_analysis.offline import Run
 from fivebar_testing import harness as testing
+import numpy as np
 
 #: Controller states that show the graph up.
 UP_STATES = 20
@@ -121,3 +123,23 @@ def run_step(starts, node_name, on_joint_state, target, duration, timeout, log, 
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def states_to_run(states, config, target, start_angles, desired_angles, rate_hz, label):
+    """Convert recorded ControllerState messages (target already set) into a :class:`Run`."""
+    t = np.array([stamp(m) for m in states])
+    t = t - t[0]
+
+    def pairs(get):
+        return np.array([get(m) for m in states], dtype=float)
+
+    return Run(label=label, config=config, target=tuple(target),
+               start_angles=tuple(start_angles), desired_angles=tuple(desired_angles),
+               rate_hz=rate_hz, t=t,
+               q=pairs(lambda m: m.measured), qd=pairs(lambda m: m.velocity),
+               desired=pairs(lambda m: m.desired), error=pairs(lambda m: m.error),
+               torque=pairs(lambda m: m.torque), voltage=pairs(lambda m: m.voltage),
+               saturated=np.array([list(m.saturated) for m in states], dtype=bool),
+               end_effector=pairs(lambda m: (m.end_effector.x, m.end_effector.y)),
+               cartesian_error=pairs(lambda m: (m.cartesian_error.x, m.cartesian_error.y)),
+               source='ros')
