@@ -67,6 +67,8 @@ OVERRIDDEN = {'fake_hardware_node': {'rate_hz'}, 'daq_node': {'rate_hz'},
 READY = ('active: enable high', 'kinematics ready', 'controller active')
 ARGUMENTS = {'params_file', 'namespace', 'rate_hz', 'kp', 'ki', 'kd', 'mode', 'record', 'bag',
              'view'}
+#: The rig's own: the commissioning gate of the controller (default true, #13).
+RIG_ARGUMENTS = {'require_commissioning'}
 COMMAND_QOS = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.VOLATILE)
 START_TIMEOUT = 90.0   # a loaded 2-core machine: four Python processes importing rclpy
@@ -123,7 +125,7 @@ def test_launch_arguments_are_declared(domain, tmp_path, name):
                              tmp_path)
     assert rc == 0, out
     declared = set(re.findall(r"^\s+'(\w+)':", out, flags=re.M))
-    assert declared == ARGUMENTS, out
+    assert declared == ARGUMENTS | (RIG_ARGUMENTS if name == 'rig.launch.py' else set()), out
     assert "(default: 'false')" in out and "(default: '')" in out, out
 
 
@@ -224,6 +226,8 @@ def test_launched_parameters_are_declared_and_applied(session, probe, tmp_path, 
             expected.update(yaml_keys_for(path, executable))
         expected.update({k: (v if k == 'mode' else float(v)) for k, v in GIVEN.items()
                          if k in OVERRIDDEN[executable]})
+        if hardware == 'daq_node' and executable == 'pid_controller_node':
+            expected['require_commissioning'] = True  # the rig's gate (launch default)
         listed, values = node_parameters(probe, proc, executable, sorted(expected),
                                          required=set(expected) - rig_keys)
         missing = set(expected) - rig_keys - listed
