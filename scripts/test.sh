@@ -26,7 +26,7 @@ summary="$(fivebar_colcon test-result --verbose 2>&1)" || result_rc=$?
 echo "$summary"
 
 line="$(grep -E '^Summary: [0-9]+ tests' <<<"$summary" | tail -n 1 || true)"
-if [[ "$line" =~ ^Summary:\ ([0-9]+)\ tests,\ ([0-9]+)\ errors,\ ([0-9]+)\ failures,\ ([0-9]+)\ skipped ]]; then
+if [[ "$line" =~ ^Summary:\ ([0-9]+)\ tests?,\ ([0-9]+)\ errors?,\ ([0-9]+)\ failures?,\ ([0-9]+)\ skipped ]]; then
     tests=${BASH_REMATCH[1]} errors=${BASH_REMATCH[2]} failures=${BASH_REMATCH[3]}
     skipped=${BASH_REMATCH[4]}
 else

@@ -46,6 +46,9 @@ from fivebar_kinematics import rig
 from fivebar_kinematics.params import geometry_from, RIG_SPEC
 import yaml
 
+#: The node name rmw reports for an endpoint whose node is not discovered yet.
+_UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+
 #: DAQ nodes looked for when --daq-node is not given.
 DAQ_NODES = ('daq_node', 'fake_hardware_node')
 #: The DAQ wiring parameters recorded in the result file (those the node declares).
@@ -234,15 +237,24 @@ class Commissioner:
             raise Refused(f'{daq} is {state}, not active: activate it (ros2 lifecycle set '
                           f'{daq} activate) with the device at home')
         topic = self.node.resolve_topic_name('fivebar/effort_command')
+        deadline = time.monotonic() + self.args.timeout
+        while True:
+            infos = [info for info in self.node.get_publishers_info_by_topic(topic)
+                     if info.node_name != self.node.get_name()]
+            # discovery can list an endpoint before its node's name (rmw's placeholder):
+            # wait for the name rather than refuse a node we cannot name yet
+            if all(info.node_name != _UNKNOWN_NODE for info in infos) \
+                    or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         others = sorted({(info.node_namespace.rstrip('/') + '/' + info.node_name)
-                         for info in self.node.get_publishers_info_by_topic(topic)
-                         if info.node_name != self.node.get_name()})
+                         for info in infos})
         for other in others:
             # an inactive lifecycle controller (e.g. refused by the commissioning gate) has a
             # publisher but sends nothing; anything else could drive the motors meanwhile
             try:
                 label = self._call(GetState, f'{other}/get_state', GetState.Request(),
-                                   1.0).current_state.label
+                                   min(5.0, self.args.timeout)).current_state.label
             except Refused:
                 label = 'not a lifecycle node'
             if label == 'active' or label == 'not a lifecycle node':

@@ -101,3 +101,39 @@ def test_commission_refuses_bad_arguments(tmp_path):
     run = commission(testing.setup_test_domain(), '--fraction', '0.5', timeout=60)
     assert run.returncode == 2
     assert 'above 0.2' in run.stderr and len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_publisher_not_yet_named_by_discovery_is_waited_for_not_refused():
+    """Discovery may list an endpoint before its node's name: wait for the name, then judge."""
+    import types
+    from fivebar_bringup import commission
+
+    class State:
+        def __init__(self, label):
+            self.current_state = types.SimpleNamespace(label=label)
+
+    class Node:
+        def __init__(self):
+            self.queries = 0
+
+        def get_name(self):
+            return 'commission'
+
+        def resolve_topic_name(self, name):
+            return '/' + name
+
+        def get_publishers_info_by_topic(self, topic):
+            self.queries += 1
+            name = '_NODE_NAME_UNKNOWN_' if self.queries < 3 else 'pid_controller_node'
+            namespace = '_NODE_NAMESPACE_UNKNOWN_' if self.queries < 3 else '/'
+            return [types.SimpleNamespace(node_name=name, node_namespace=namespace)]
+
+    said = []
+    node = Node()
+    tool = commission.Commissioner(node, types.SimpleNamespace(timeout=5.0), said.append)
+    labels = {'/fake_hardware_node/get_state': 'active',
+              '/pid_controller_node/get_state': 'inactive'}
+    tool._call = lambda srv, name, request, timeout: State(labels[name])
+    tool.check_state('/fake_hardware_node')  # the inactive controller is accepted
+    assert node.queries >= 3
+    assert said == ['/pid_controller_node is inactive: it publishes no effort command']
