@@ -505,6 +505,29 @@ def default_name() -> str:
     return f'fivebar_loop_{os.getpid()}_{secrets.token_hex(4)}'
 
 
+def release_block(shm, parts, unlink) -> None:
+    """
+    Release the views ``parts`` of the shared memory ``shm``, close it, unlink it if asked.
+
+    Never raises: a view still exported elsewhere is left to gc, a close that fails (e.g.
+    BufferError while a caller holds a view) is ignored, an unlinked name is fine.
+    """
+    for part in parts:
+        try:
+            part.release()
+        except Exception:  # noqa: B902 - a view still exported elsewhere: let gc unmap
+            pass
+    try:
+        shm.close()
+    except Exception:  # noqa: B902 - e.g. BufferError while a caller holds a view
+        pass
+    if unlink:
+        try:
+            shm.unlink()
+        except FileNotFoundError:
+            pass
+
+
 class LoopSeam:
     """
     The shared-memory block of one loop: counters, four mailboxes and the sample ring.
@@ -590,21 +613,8 @@ class LoopSeam:
         if self._closed:
             return
         self._closed = True
-        for part in (self.ring, self.counters, self.command, self.control, self.heartbeat,
-                     self.law):
-            try:
-                part.release()
-            except Exception:  # noqa: B902 - a view still exported elsewhere: let gc unmap
-                pass
-        try:
-            self.shm.close()
-        except Exception:  # noqa: B902 - e.g. BufferError while a caller holds a view
-            pass
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:
-                pass
+        release_block(self.shm, (self.ring, self.counters, self.command, self.control,
+                                 self.heartbeat, self.law), self.owner)
 
     def __enter__(self):
         """Return self."""

@@ -68,7 +68,7 @@ from fivebar_kinematics.checks import one_line
 import numpy as np
 
 from .hardware import HardwareError, HardwareInterface
-from .shm import Counters, Mailbox
+from .shm import Counters, Mailbox, release_block
 from .sim_hardware import (DEFAULT_DEVICE_PREFIX, faulted_travel, faulted_volts,
                            SimulatedHardwareConfig)
 
@@ -243,18 +243,8 @@ class DeviceSeam:
         if self._closed:
             return
         self._closed = True
-        for part in (self.counters, self.outputs, self.force, self.watchdog, self.claim,
-                     self.status):
-            try:
-                part.release()
-            except Exception:  # noqa: B902 - a view still exported: let gc unmap
-                pass
-        try:
-            self.shm.close()
-        except Exception:  # noqa: B902 - e.g. BufferError while a caller holds a view
-            pass
-        if self.owner:
-            self.unlink()
+        release_block(self.shm, (self.counters, self.outputs, self.force, self.watchdog,
+                                 self.claim, self.status), self.owner)
 
 
 class DeviceMonitor:
